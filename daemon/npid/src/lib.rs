@@ -1,0 +1,1 @@
+//! NPID controller (see issue 3).
