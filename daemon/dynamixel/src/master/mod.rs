@@ -1,0 +1,286 @@
+//! Async master over any byte transport (`AsyncRead + AsyncWrite`): tokio-serial for real ports,
+//! a PTY for `dxl-sim`, an in-memory duplex in tests.
+//!
+//! Every transaction drains stale input, sends one instruction packet and waits for the replies
+//! with a deadline computed from the wire time at the configured baud, the devices' Return Delay
+//! Time and a small margin (never a fixed 34 ms). After any error the master is still usable: the
+//! next transaction starts from a clean receive buffer.
+
+mod basic;
+mod group;
+
+pub use group::Alerts;
+
+use std::pin::Pin;
+use std::task::Poll;
+use std::time::Duration;
+
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt, ReadBuf};
+use tokio::time::Instant;
+
+use crate::decoder::Decoder;
+use crate::error::{Error, ErrorByte, Result};
+use crate::packet::wire_len;
+use crate::units::{wire_time_s, RETURN_DELAY_S_PER_LSB};
+
+/// A reply's content: which device answered, its Alert flag, and the data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Response<T> {
+    pub id: u8,
+    /// A hardware error is latched on the device (read Hardware Error Status); the instruction
+    /// was still executed.
+    pub alert: bool,
+    pub data: T,
+}
+
+/// Reply-deadline parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Timing {
+    pub baud: u32,
+    /// The devices' Return Delay Time register value (2 us per unit).
+    pub return_delay: u8,
+    /// Added to every deadline: OS and adapter latency.
+    pub margin: Duration,
+}
+
+impl Timing {
+    /// Margin for a direct UART; USB adapters need their latency timer set to 1 ms, and more.
+    pub const DEFAULT_MARGIN: Duration = Duration::from_millis(3);
+
+    pub fn new(baud: u32) -> Self {
+        // Until it is set, assume the factory Return Delay Time (250 = 500 us).
+        Timing { baud, return_delay: 250, margin: Self::DEFAULT_MARGIN }
+    }
+
+    /// Deadline for `replies` status packets of `reply_params` parameter bytes each (worst-case
+    /// stuffing) after a request of `request_bytes` on the wire.
+    pub fn reply_deadline(&self, request_bytes: usize, replies: usize, reply_params: usize) -> Duration {
+        // Error byte + params, each stuffing adding at most one byte per three.
+        let body = 2 + reply_params + reply_params.div_ceil(3);
+        let reply_bytes = wire_len(body) * replies;
+        let wire = wire_time_s(request_bytes + reply_bytes, self.baud);
+        let delay = replies as f64 * self.return_delay as f64 * RETURN_DELAY_S_PER_LSB;
+        Duration::from_secs_f64(wire + delay) + self.margin
+    }
+}
+
+/// Counters of what happened on the bus.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Stats {
+    pub transactions: u64,
+    pub timeouts: u64,
+    pub corrupt: u64,
+    pub unexpected: u64,
+    pub device_errors: u64,
+    /// Stale bytes found and dropped before a request.
+    pub stale_bytes: u64,
+}
+
+/// The reply copied out of the decoder, so the decoder can be used again while it is read.
+#[derive(Default)]
+struct Reply {
+    id: u8,
+    /// The status parameters with the Error byte first (for a Fast reply, ERR1 ID1 ...).
+    raw: Vec<u8>,
+}
+
+impl Reply {
+    fn error(&self) -> ErrorByte {
+        ErrorByte(self.raw[0])
+    }
+    fn params(&self) -> &[u8] {
+        &self.raw[1..]
+    }
+}
+
+pub struct Master<T> {
+    io: T,
+    decoder: Decoder,
+    tx: Vec<u8>,
+    rx: Box<[u8]>,
+    reply: Reply,
+    timing: Timing,
+    /// Status Return Level of the devices: 2 = every instruction answered, 1 = only Read and
+    /// Ping, 0 = only Ping.
+    status_return_level: u8,
+    stats: Stats,
+}
+
+impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
+    pub fn new(io: T, baud: u32) -> Self {
+        Master {
+            io,
+            decoder: Decoder::default(),
+            tx: Vec::with_capacity(1024),
+            rx: vec![0u8; 1024].into_boxed_slice(),
+            reply: Reply { id: 0, raw: Vec::with_capacity(4096) },
+            timing: Timing::new(baud),
+            status_return_level: 2,
+            stats: Stats::default(),
+        }
+    }
+
+    pub fn timing(&self) -> Timing {
+        self.timing
+    }
+    pub fn set_timing(&mut self, timing: Timing) {
+        self.timing = timing;
+    }
+    /// Tell the master the Return Delay Time written to the devices, so deadlines follow it.
+    pub fn set_return_delay(&mut self, return_delay: u8) {
+        self.timing.return_delay = return_delay;
+    }
+    pub fn set_margin(&mut self, margin: Duration) {
+        self.timing.margin = margin;
+    }
+    pub fn set_status_return_level(&mut self, level: u8) {
+        self.status_return_level = level.min(2);
+    }
+    pub fn stats(&self) -> Stats {
+        self.stats
+    }
+    pub fn get_mut(&mut self) -> &mut T {
+        &mut self.io
+    }
+    pub fn into_inner(self) -> T {
+        self.io
+    }
+
+    /// Drops whatever is already buffered or readable right now: late replies of an earlier
+    /// transaction that timed out must not be taken for this one's.
+    async fn drain_stale(&mut self) -> Result<()> {
+        let mut dropped = self.decoder.pending();
+        self.decoder.clear();
+        loop {
+            let io = &mut self.io;
+            let rx = &mut self.rx;
+            let n = std::future::poll_fn(|cx| {
+                let mut rb = ReadBuf::new(rx);
+                match Pin::new(&mut *io).poll_read(cx, &mut rb) {
+                    Poll::Ready(Ok(())) => Poll::Ready(Ok(Some(rb.filled().len()))),
+                    Poll::Ready(Err(e)) => Poll::Ready(Err(e)),
+                    Poll::Pending => Poll::Ready(Ok(None)),
+                }
+            })
+            .await?;
+            match n {
+                Some(0) => return Err(Error::Closed),
+                Some(n) => dropped += n,
+                None => break,
+            }
+        }
+        self.stats.stale_bytes += dropped as u64;
+        Ok(())
+    }
+
+    /// Sends the packet in `self.tx`.
+    async fn send(&mut self) -> Result<usize> {
+        self.stats.transactions += 1;
+        self.drain_stale().await?;
+        self.io.write_all(&self.tx).await?;
+        self.io.flush().await?;
+        Ok(self.tx.len())
+    }
+
+    /// Waits for the next status packet until `deadline` and copies it into `self.reply`.
+    /// Instruction packets (an adapter's echo of our own request) are skipped.
+    /// `expected_id` `None` accepts any device (broadcast ping).
+    async fn recv_status(&mut self, expected_id: Option<u8>, deadline: Instant, started: Instant) -> Result<()> {
+        loop {
+            while let Some(frame) = self.decoder.next_frame() {
+                let frame = match frame {
+                    Ok(f) => f,
+                    Err(e) => {
+                        self.stats.corrupt += 1;
+                        return Err(Error::Decode(e));
+                    }
+                };
+                if !frame.is_status() {
+                    continue;
+                }
+                let Some(status) = frame.status() else {
+                    self.stats.corrupt += 1;
+                    return Err(Error::NotStatus { id: frame.id, instruction: frame.instruction });
+                };
+                if let Some(expected) = expected_id.filter(|&e| e != status.id) {
+                    self.stats.unexpected += 1;
+                    return Err(Error::UnexpectedId { expected, received: status.id });
+                }
+                self.reply.id = status.id;
+                self.reply.raw.clear();
+                self.reply.raw.extend_from_slice(frame.params);
+                return Ok(());
+            }
+            let read = tokio::time::timeout_at(deadline, self.io.read(&mut self.rx)).await;
+            match read {
+                Err(_) => {
+                    self.stats.timeouts += 1;
+                    let id = expected_id.unwrap_or(crate::packet::BROADCAST_ID);
+                    return Err(Error::Timeout { id, waited: started.elapsed() });
+                }
+                Ok(Ok(0)) => return Err(Error::Closed),
+                Ok(Ok(n)) => self.decoder.push(&self.rx[..n]),
+                Ok(Err(e)) => return Err(Error::Io(e)),
+            }
+        }
+    }
+
+    /// Turns the copied reply's Error byte into a result: an error number is an error, the
+    /// Alert flag alone is not.
+    fn check_reply(&mut self) -> Result<bool> {
+        let e = self.reply.error();
+        if let Some(number) = e.number() {
+            self.stats.device_errors += 1;
+            return Err(Error::Device { id: self.reply.id, number, alert: e.alert() });
+        }
+        Ok(e.alert())
+    }
+
+    fn check_reply_len(&self, expected: usize) -> Result<()> {
+        if self.reply.params().len() != expected {
+            return Err(Error::ReplyLength { id: self.reply.id, expected, received: self.reply.params().len() });
+        }
+        Ok(())
+    }
+
+    /// One request, one reply of `reply_params` bytes from `id`.
+    async fn transact_one(&mut self, id: u8, reply_params: usize) -> Result<bool> {
+        let sent = self.send().await?;
+        let started = Instant::now();
+        let deadline = started + self.timing.reply_deadline(sent, 1, reply_params);
+        self.recv_status(Some(id), deadline, started).await?;
+        // A device error comes with no data; report it before checking the length.
+        let alert = self.check_reply()?;
+        self.check_reply_len(reply_params)?;
+        Ok(alert)
+    }
+
+    /// A request whose reply depends on the Status Return Level (everything but Ping and Read).
+    async fn transact_ack(&mut self, id: u8) -> Result<Response<()>> {
+        if id == crate::packet::BROADCAST_ID || self.status_return_level < 2 {
+            self.send().await?;
+            return Ok(Response { id, alert: false, data: () });
+        }
+        let alert = self.transact_one(id, 0).await?;
+        Ok(Response { id, alert, data: () })
+    }
+}
+
+#[cfg(feature = "serial")]
+pub mod serial {
+    //! Opening a real serial port with tokio-serial.
+    use tokio_serial::{SerialPortBuilderExt, SerialStream};
+
+    /// Opens `path` at `baud`, 8N1, no flow control, exclusive (TIOCEXCL).
+    pub fn open(path: &str, baud: u32) -> std::io::Result<SerialStream> {
+        let mut port = tokio_serial::new(path, baud)
+            .data_bits(tokio_serial::DataBits::Eight)
+            .parity(tokio_serial::Parity::None)
+            .stop_bits(tokio_serial::StopBits::One)
+            .flow_control(tokio_serial::FlowControl::None)
+            .open_native_async()?;
+        #[cfg(unix)]
+        port.set_exclusive(true)?;
+        Ok(port)
+    }
+}
