@@ -98,10 +98,12 @@ fn config_file_matches_defaults() {
 
 #[test]
 fn toml_round_trip() {
-    let mut p = JointParams::default();
-    p.gravity_torque_n_m = 0.37;
-    p.gravity_down_angle_rad = -1.25;
-    p.current_lag_s = 0.0;
+    let p = JointParams {
+        gravity_torque_n_m: 0.37,
+        gravity_down_angle_rad: -1.25,
+        current_lag_s: 0.0,
+        ..JointParams::default()
+    };
     let text = p.to_toml_string();
     let back = JointParams::from_toml_str(&text, "round-trip").unwrap();
     assert_eq!(back, p);
@@ -484,6 +486,31 @@ fn velocity_register_quantisation() {
 }
 
 #[test]
+fn measurement_noise_has_the_configured_spread() {
+    let p = JointParams { position_noise_ticks: 1.0, velocity_noise_lsb: 2.0, ..JointParams::default() };
+    let mut j = Joint::new(p, 11, 100.0 * RAD_PER_TICK);
+    let n = 20000;
+    let (mut sp, mut spp, mut sv, mut svv) = (0.0, 0.0, 0.0, 0.0);
+    for _ in 0..n {
+        let dp = (j.position_ticks() - 100) as f64;
+        let dv = j.velocity_lsb() as f64;
+        sp += dp;
+        spp += dp * dp;
+        sv += dv;
+        svv += dv * dv;
+    }
+    let n = n as f64;
+    let (mp, mv) = (sp / n, sv / n);
+    let (sdp, sdv) = ((spp / n - mp * mp).sqrt(), (svv / n - mv * mv).sqrt());
+    // Rounding adds 1/12 LSB^2 of variance to the Gaussian's.
+    assert!(mp.abs() < 0.05 && mv.abs() < 0.1, "means {mp} {mv}");
+    assert!(close(sdp, (1.0f64 + 1.0 / 12.0).sqrt(), 0.05), "position std {sdp}");
+    assert!(close(sdv, (4.0f64 + 1.0 / 12.0).sqrt(), 0.05), "velocity std {sdv}");
+    // The physics is untouched by reading.
+    assert_eq!(j.true_position_rad(), 100.0 * RAD_PER_TICK);
+}
+
+#[test]
 fn deterministic_for_a_seed_and_seeds_differ() {
     let trace = |seed: u64| {
         let mut j = Joint::new(JointParams::default(), seed, 2.44);
@@ -638,4 +665,57 @@ proptest! {
             let _ = (j.position_ticks(), j.velocity_lsb());
         }
     }
+}
+
+/// Prints the model's headline behaviour with the default parameters (no assertions beyond
+/// sanity); `cargo test -p plant --test model reference_numbers -- --nocapture`.
+#[test]
+fn reference_numbers_printed() {
+    let p = quiet();
+    let kt = p.torque_constant_n_m_per_a;
+    let i_break = p.static_friction_n_m / kt + p.current_deadband_a;
+    println!("breakaway current {:.2} mA", i_break * 1e3);
+    for ma in [10.0, 20.0, 39.0 * 2.69, 100.0, 300.0, 2300.0] {
+        let mut j = Joint::new(p.clone(), 1, 0.0);
+        j.set_current_command(ma * MA);
+        let mut t63 = None;
+        let mut t = 0.0;
+        run(&mut j, 5.0, |_| {});
+        let v_end = j.true_velocity_rad_s();
+        let mut j2 = Joint::new(p.clone(), 1, 0.0);
+        j2.set_current_command(ma * MA);
+        run(&mut j2, 5.0, |j| {
+            t += 1e-3;
+            if t63.is_none() && j.true_velocity_rad_s() >= 0.632 * v_end && v_end > 0.0 {
+                t63 = Some(t);
+            }
+        });
+        println!(
+            "{ma:7.1} mA: steady {:.3} rad/s ({:.1} rpm, {} LSB), present current {:.1} mA, 63% rise {:?} s",
+            v_end,
+            v_end * 60.0 / std::f64::consts::TAU,
+            j.velocity_lsb(),
+            j.present_current_a() * 1e3,
+            t63
+        );
+        assert!(v_end.is_finite());
+    }
+    let mut j = Joint::new(p.clone(), 1, 0.0);
+    j.set_current_command(50.0 * MA);
+    run(&mut j, 1.0, |_| {});
+    let v0 = j.true_velocity_rad_s();
+    j.set_output_enabled(false);
+    let x0 = j.true_position_rad();
+    let mut t = 0.0;
+    let mut t_stop = f64::NAN;
+    run(&mut j, 2.0, |j| {
+        t += 1e-3;
+        if t_stop.is_nan() && j.is_sticking() {
+            t_stop = t;
+        }
+    });
+    println!(
+        "torque off at {v0:.3} rad/s: stops after {t_stop:.3} s, coasting {:.4} rad",
+        j.true_position_rad() - x0
+    );
 }
