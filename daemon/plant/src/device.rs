@@ -66,6 +66,11 @@ impl<A: Actuator> Device<A> {
         d
     }
 
+    /// Sets the Baud Rate register (the line's baud is the server's business).
+    pub fn set_baud_code(&mut self, code: u8) {
+        self.mem[addr::BAUD_RATE as usize] = code;
+    }
+
     pub fn id(&self) -> u8 {
         self.mem[addr::ID as usize]
     }

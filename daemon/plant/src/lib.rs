@@ -17,6 +17,7 @@ pub mod bus;
 pub mod device;
 pub mod model;
 pub mod params;
+pub mod pty;
 pub mod virtual_time;
 
 pub use actuator::Actuator;

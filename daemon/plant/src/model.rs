@@ -35,12 +35,8 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::params::{JointParams, RangeError};
 
-/// Encoder ticks per output revolution.
-pub const TICKS_PER_REV: f64 = 4096.0;
-/// Output angle per Present Position tick, rad.
-pub const RAD_PER_TICK: f64 = std::f64::consts::TAU / TICKS_PER_REV;
-/// Output speed per Present Velocity LSB (0.229 rev/min), rad/s.
-pub const VELOCITY_LSB_RAD_S: f64 = 0.229 * std::f64::consts::TAU / 60.0;
+// The register units live in one place, the protocol crate.
+pub use dynamixel::units::{RAD_PER_TICK, TICKS_PER_REV, VELOCITY_RAD_S_PER_LSB as VELOCITY_LSB_RAD_S};
 
 /// The simulated joint. See the module docs for the model.
 #[derive(Debug, Clone)]
