@@ -1,0 +1,70 @@
+//! Zero allocations per controller step, counted by a global allocator.
+
+mod common;
+use npid::config::{ControllerKind, NnFormName, PhiFormName};
+use npid::{Joint, Measurement};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Counting;
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations_in_steps(joint: &mut Joint, from: usize, steps: usize) -> usize {
+    let before = ALLOCS.load(Ordering::SeqCst);
+    let mut acc = 0.0;
+    for k in from..from + steps {
+        let t = k as f64 / 24.0;
+        let m = Measurement { t, q: 2.44 + 0.1 * (0.3 * t).sin(), qd_raw: 0.03 * (0.3 * t).cos(), present_current_raw: Some(1.0) };
+        let s = joint.step(&m).unwrap();
+        acc += s.current.goal_current_raw;
+    }
+    std::hint::black_box(acc);
+    ALLOCS.load(Ordering::SeqCst) - before
+}
+
+#[test]
+fn controller_steps_do_not_allocate() {
+    // Allocation is allowed building the joint (the step sequence's Vec, the config), never after.
+    let variants: [(&str, Box<dyn Fn(&mut npid::config::Config)>); 5] = [
+        ("npid scalar grid", Box::new(|_| {})),
+        ("npid scalar diag", Box::new(|c| c.npid.phi_form = PhiFormName::DiagEnergy)),
+        ("npid vector (part A)", Box::new(|c| c.npid.nn_form = NnFormName::Vector)),
+        ("pid", Box::new(|c| c.controller.kind = ControllerKind::Pid)),
+        ("pid_ff", Box::new(|c| c.controller.kind = ControllerKind::PidFf)),
+    ];
+    for (name, edit) in variants {
+        let mut cfg = common::config("headline.toml");
+        edit(&mut cfg);
+        cfg.guard.q_abs_guard_deg = None;
+        let mut joint = Joint::new(cfg.to_params());
+        allocations_in_steps(&mut joint, 0, 10);
+        let n = allocations_in_steps(&mut joint, 10, 10_000);
+        assert_eq!(n, 0, "{name}: {n} allocations in 10000 steps");
+    }
+}
+
+#[test]
+fn the_counter_counts() {
+    // Guard against a vacuous pass: an allocating step would be seen.
+    let before = ALLOCS.load(Ordering::SeqCst);
+    let v: Vec<f64> = std::hint::black_box(vec![1.0; 16]);
+    assert!(ALLOCS.load(Ordering::SeqCst) > before);
+    drop(v);
+}
