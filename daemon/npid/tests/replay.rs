@@ -109,3 +109,41 @@ fn malformed_logs_name_the_row() {
     let missing = Log::parse("t,q\n0,1\n").unwrap();
     assert!(matches!(replay(&cfg.to_params(), &missing, &[]), Err(LogError::MissingColumn(_))));
 }
+
+fn pure_log() -> npid::replay::Log {
+    let text = std::fs::read_to_string(common::companion("data/best_results/raw/nussbaum_compare_pure_300.csv")).unwrap();
+    npid::replay::Log::parse(&text).unwrap()
+}
+
+#[test]
+fn paper_pure_recovered_parameters_replay() {
+    let cfg = common::config("paper-pure.toml");
+    let params = cfg.to_params();
+    match params.law {
+        npid::Law::Npid(p) => assert!(p.is_direct_baseline()),
+        _ => panic!("paper-pure is an NPID config"),
+    }
+    let log = pure_log();
+    let r = replay(&params, &log, &[]).unwrap();
+    assert_eq!(r.rows, 3600);
+    for c in ["q_ref_rad", "qd_ref_rad_s", "qd_meas_rad_s", "e_rad", "e_dot_rad_s", "e_int", "psi", "psi_dot"] {
+        let d = r.deviation(c).unwrap();
+        assert!(d.max_abs_dev <= 1e-6, "{c}: {d:?}");
+    }
+    let r = replay(&params, &log, &["kappa_delta".to_string()]).unwrap();
+    for c in ["nussbaum_n", "zeta", "zeta_dot", "u_cmd", "current_from_u_raw"] {
+        let d = r.deviation(c).unwrap();
+        assert!(d.max_abs_dev <= 1e-6, "{c}: {d:?}");
+    }
+    assert!(r.deviation("goal_current_raw").unwrap().max_abs_dev <= GOAL_PRINT_TOL);
+    assert!(r.deviation("psi_hat_norm").unwrap().max_abs_dev <= 1e-4);
+    // zeta crosses 1.0 and 1.2 inside the window, at the published times.
+    let m = npid::metrics::RunMetrics::compute(
+        &r.samples,
+        &npid::metrics::MetricsContext { max_control: 0.0632, max_current_raw: 39.0, frequency_hz: Some(0.05), step_start_sec: None, tail_sec: 0.0 },
+    );
+    assert!((m.cross["z=1.0"].unwrap() - 40.791764).abs() < 1e-5, "{:?}", m.cross);
+    assert!((m.cross["z=1.2"].unwrap() - 104.750126).abs() < 1e-5, "{:?}", m.cross);
+    assert!((m.cross["z=1.4"].unwrap() - 146.958571).abs() < 1e-5, "{:?}", m.cross);
+    assert_eq!(m.cross["z=pi/2"], None);
+}
