@@ -307,6 +307,6 @@ impl Tuner {
     pub fn penalty(&self, m: &ScoreInputs) -> Option<f64> {
         let excess = (m.zeta_growth - self.zeta_growth_max).max(0.0)
             + m.tail_p95_deg.map_or(0.0, |p| (p - self.tail_p95_max_deg).max(0.0));
-        (excess > 0.0).then(|| 1.0e6 + 100.0 * excess)
+        (excess > 0.0).then_some(1.0e6 + 100.0 * excess)
     }
 }

@@ -2,6 +2,18 @@
 //! deployed code (part B.7) used a positive scalar "regressor energy" Phi whose exact form was NOT
 //! identified from the published logs. Every candidate is a [`PhiForm`] variant so a new form
 //! drops in without touching the law; `npid replay --force kappa_delta` sidesteps Phi entirely.
+//!
+//! Finding (for whoever identifies Phi): with Phi_k = kappa_k / psi_hat_norm_(k-1), the logged
+//! psi_hat_norm exceeds the scalar update of B.12 in 95 % of the headline's unsaturated steps
+//! (up to +1.5e-3 relative; the few negative residuals are at print precision, 2e-8). That
+//! one-sided excess is what the Euclidean norm of a VECTOR psi_hat does: ||p + d|| >= p^.(p + d).
+//! So psi_hat is most likely a weight vector (part A, eq. 7), psi_hat_norm its norm, and the
+//! logged "Phi" a projection alpha phi(chi) . (-psi_hat / ||psi_hat||), which depends on the
+//! history of psi_hat's direction; no scalar function of one step's signals can fit it. The
+//! excess r_k ~ |d_perp|^2 / (2 ||p||) with d = -dt Gamma alpha Psi^2 phi_k measures the part of
+//! phi_k orthogonal to psi_hat, a handle on phi's layout. [`NnForm::VectorA`](crate::law::NnForm)
+//! with the diagonal layout below does not reproduce the log (kappa off by 0.8 at worst), so the
+//! centre layout / inputs / width convention are still open.
 
 /// Most nodes per input dimension; fixed so a step never allocates.
 pub const MAX_RBF_NODES: usize = 32;

@@ -42,7 +42,8 @@ fn allocations_in_steps(joint: &mut Joint, from: usize, steps: usize) -> usize {
 #[test]
 fn controller_steps_do_not_allocate() {
     // Allocation is allowed building the joint (the step sequence's Vec, the config), never after.
-    let variants: [(&str, Box<dyn Fn(&mut npid::config::Config)>); 5] = [
+    type Edit = Box<dyn Fn(&mut npid::config::Config)>;
+    let variants: [(&str, Edit); 5] = [
         ("npid scalar grid", Box::new(|_| {})),
         ("npid scalar diag", Box::new(|c| c.npid.phi_form = PhiFormName::DiagEnergy)),
         ("npid vector (part A)", Box::new(|c| c.npid.nn_form = NnFormName::Vector)),
