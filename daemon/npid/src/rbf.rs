@@ -7,13 +7,13 @@
 //! psi_hat_norm exceeds the scalar update of B.12 in 95 % of the headline's unsaturated steps
 //! (up to +1.5e-3 relative; the few negative residuals are at print precision, 2e-8). That
 //! one-sided excess is what the Euclidean norm of a VECTOR psi_hat does: ||p + d|| >= p^.(p + d).
-//! So psi_hat is most likely a weight vector (part A, eq. 7), psi_hat_norm its norm, and the
-//! logged "Phi" a projection alpha phi(chi) . (-psi_hat / ||psi_hat||), which depends on the
-//! history of psi_hat's direction; no scalar function of one step's signals can fit it. The
-//! excess r_k ~ |d_perp|^2 / (2 ||p||) with d = -dt Gamma alpha Psi^2 phi_k measures the part of
-//! phi_k orthogonal to psi_hat, a handle on phi's layout. [`NnForm::VectorA`](crate::law::NnForm)
-//! with the diagonal layout below does not reproduce the log (kappa off by 0.8 at worst), so the
-//! centre layout / inputs / width convention are still open.
+//! So psi_hat is most likely a weight vector (part A, eq. 7) and psi_hat_norm its norm. The
+//! excess then gives |phi(chi_k)| exactly per step (ops/phi_norm_from_log.py); the angle between
+//! -psi_hat and phi_k stays small (cos 0.989-1.0, median 0.99994), so Phi / alpha ~ |phi(chi_k)|,
+//! a history-free target. Not found yet: sums of Gaussians over linspace(-3.2, 3.2, 11), diagonal
+//! or full 3-D grid, inputs from [Psi, q, qd, e, e_dot, e_int, q_ref, qd_ref], free width and
+//! scale, leave >= 10 % worst-case error. [`NnForm::VectorA`](crate::law::NnForm) with the
+//! diagonal layout below does not reproduce the log (kappa off by 0.8 at worst).
 
 /// Most nodes per input dimension; fixed so a step never allocates.
 pub const MAX_RBF_NODES: usize = 32;
