@@ -70,3 +70,24 @@ fn round_trip() {
     let again = Config::from_toml_str(&cfg.to_toml_string(), "rt.toml").unwrap();
     assert_eq!(cfg, again);
 }
+
+#[test]
+fn headline_matches_the_article_parameter_table() {
+    // tables/article_best_params.csv (Table 6) and the run command must agree.
+    let cfg = common::config("headline.toml");
+    let v = toml::Value::try_from(&cfg).unwrap();
+    let text = std::fs::read_to_string(common::companion("tables/article_best_params.csv")).unwrap();
+    let mut n = 0;
+    for line in text.lines().skip(1) {
+        let (key, value) = line.split_once(',').unwrap();
+        let want: f64 = value.parse().unwrap();
+        let got = ["npid", "tracking", "deploy", "guard"]
+            .iter()
+            .find_map(|s| v.get(s).and_then(|t| t.get(key)))
+            .unwrap_or_else(|| panic!("{key} not in config"));
+        let got = got.as_float().or_else(|| got.as_integer().map(|i| i as f64)).unwrap();
+        assert_eq!(got, want, "{key}");
+        n += 1;
+    }
+    assert_eq!(n, 24);
+}
