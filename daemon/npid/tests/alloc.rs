@@ -4,21 +4,33 @@ mod common;
 use npid::config::{ControllerKind, NnFormName, PhiFormName};
 use npid::{Joint, Measurement};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
 struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    // Per thread, so other tests and the harness running in parallel are not counted.
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn count() {
+    let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+}
+
+fn allocs() -> usize {
+    ALLOCS.with(|c| c.get())
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.realloc(p, l, n) }
     }
 }
@@ -27,7 +39,7 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 fn allocations_in_steps(joint: &mut Joint, from: usize, steps: usize) -> usize {
-    let before = ALLOCS.load(Ordering::SeqCst);
+    let before = allocs();
     let mut acc = 0.0;
     for k in from..from + steps {
         let t = k as f64 / 24.0;
@@ -36,7 +48,7 @@ fn allocations_in_steps(joint: &mut Joint, from: usize, steps: usize) -> usize {
         acc += s.current.goal_current_raw;
     }
     std::hint::black_box(acc);
-    ALLOCS.load(Ordering::SeqCst) - before
+    allocs() - before
 }
 
 #[test]
@@ -64,8 +76,8 @@ fn controller_steps_do_not_allocate() {
 #[test]
 fn the_counter_counts() {
     // Guard against a vacuous pass: an allocating step would be seen.
-    let before = ALLOCS.load(Ordering::SeqCst);
+    let before = allocs();
     let v: Vec<f64> = std::hint::black_box(vec![1.0; 16]);
-    assert!(ALLOCS.load(Ordering::SeqCst) > before);
+    assert!(allocs() > before);
     drop(v);
 }
