@@ -202,17 +202,24 @@ impl<A: Actuator> Server<A> {
         Ok(())
     }
 
-    /// Serves one line of client `i`; false when the client is gone.
+    /// Serves the lines client `i` sent (all of them: a BufReader may hold several after one
+    /// wake-up); false when the client is gone.
     fn serve_control(&mut self, i: usize) -> bool {
-        let mut line = String::new();
-        match self.clients[i].read_line(&mut line) {
-            Ok(0) => return false,
-            Ok(_) => {}
-            Err(_) => return false,
+        loop {
+            let mut line = String::new();
+            match self.clients[i].read_line(&mut line) {
+                Ok(0) | Err(_) => return false,
+                Ok(_) => {}
+            }
+            let reply = control_command(&mut self.bus, line.trim());
+            let s = self.clients[i].get_mut();
+            if s.write_all(reply.as_bytes()).and_then(|_| s.write_all(b"\n")).is_err() {
+                return false;
+            }
+            if self.clients[i].buffer().is_empty() {
+                return true;
+            }
         }
-        let reply = control_command(&mut self.bus, line.trim());
-        let s = self.clients[i].get_mut();
-        s.write_all(reply.as_bytes()).and_then(|_| s.write_all(b"\n")).is_ok()
     }
 }
 
