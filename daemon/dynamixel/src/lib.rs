@@ -17,6 +17,7 @@ pub mod error;
 pub mod instruction;
 pub mod master;
 pub mod packet;
+pub mod sequence;
 pub mod status;
 pub mod units;
 
