@@ -6,7 +6,7 @@
 //! The device is stepped in time by [`Device::advance`]; it knows nothing of wall clocks, so the
 //! same code serves the PTY in real time and the in-memory bus in virtual time.
 
-use dynamixel::control_table::{addr, hardware_error, operating_mode, Access, Area, ControlTable, Item, Range};
+use dynamixel::control_table::{addr, hardware_error, operating_mode, Access, Area, Item, Range};
 use dynamixel::instruction::{Backup, Clear, FactoryReset, PingReply};
 use dynamixel::units::{BUS_WATCHDOG_S_PER_LSB, CURRENT_A_PER_LSB, RAD_PER_TICK, VELOCITY_RAD_S_PER_LSB};
 use dynamixel::{ErrorByte, ErrorNumber, Model};
@@ -14,6 +14,7 @@ use dynamixel::{ErrorByte, ErrorNumber, Model};
 use crate::actuator::Actuator;
 
 const TABLE_LEN: usize = addr::END as usize;
+const NO_ITEM: u16 = u16::MAX;
 
 /// What the bus should do after an instruction.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -25,7 +26,11 @@ pub enum After {
 
 pub struct Device<A> {
     model: Model,
-    table: ControlTable,
+    /// The table's items, and for every address the index of the item covering it (the
+    /// device's 1 kHz control step looks items up often; a linear search would dominate a
+    /// virtual-time run).
+    items: Vec<Item>,
+    covering: Box<[u16; TABLE_LEN]>,
     mem: [u8; TABLE_LEN],
     eeprom_backup: Option<[u8; 64]>,
     registered: Option<(u16, Vec<u8>)>,
@@ -45,9 +50,17 @@ pub struct Device<A> {
 impl<A: Actuator> Device<A> {
     pub fn new(id: u8, model: Model, actuator: A) -> Self {
         let table = model.table();
+        let items: Vec<Item> = table.items().collect();
+        let mut covering = Box::new([NO_ITEM; TABLE_LEN]);
+        for (k, it) in items.iter().enumerate() {
+            for a in it.address..it.end() {
+                covering[a as usize] = k as u16;
+            }
+        }
         let mut d = Device {
             model,
-            table,
+            items,
+            covering,
             mem: [0; TABLE_LEN],
             eeprom_backup: None,
             registered: None,
@@ -93,15 +106,28 @@ impl<A: Actuator> Device<A> {
         self.mem.get(a..a.checked_add(l)?)
     }
 
+    /// The item covering `address`.
+    fn item_covering(&self, address: u16) -> Option<Item> {
+        match self.covering.get(address as usize) {
+            Some(&k) if k != NO_ITEM => Some(self.items[k as usize]),
+            _ => None,
+        }
+    }
+
+    /// The item starting at `address`.
+    fn item_at(&self, address: u16) -> Option<Item> {
+        self.item_covering(address).filter(|it| it.address == address)
+    }
+
     pub fn value(&self, address: u16) -> i64 {
-        match self.table.item_at(address) {
+        match self.item_at(address) {
             Some(it) => it.decode(&self.mem[it.address as usize..it.end() as usize]),
             None => 0,
         }
     }
 
     fn set_value(&mut self, address: u16, v: i64) {
-        if let Some(it) = self.table.item_at(address) {
+        if let Some(it) = self.item_at(address) {
             let b = v.to_le_bytes();
             self.mem[address as usize..it.end() as usize].copy_from_slice(&b[..it.size as usize]);
         }
@@ -139,8 +165,8 @@ impl<A: Actuator> Device<A> {
 
     /// Fills RAM (and EEPROM when asked) with the model's defaults.
     fn load_defaults(&mut self, eeprom: bool) {
-        let table = self.table;
-        for it in table.items() {
+        for k in 0..self.items.len() {
+            let it = self.items[k];
             if it.area() == Area::Eeprom && !eeprom {
                 continue;
             }
@@ -312,7 +338,7 @@ impl<A: Actuator> Device<A> {
         if length == 0 || end > TABLE_LEN {
             return Err(ErrorNumber::DataLengthError);
         }
-        if self.table.item_covering(address).is_none() {
+        if self.item_covering(address).is_none() {
             return Err(ErrorNumber::AccessError);
         }
         Ok(&self.mem[address as usize..end])
@@ -330,7 +356,7 @@ impl<A: Actuator> Device<A> {
         let mut items: [Option<Item>; 64] = [None; 64];
         let mut n = 0;
         while (at as usize) < end {
-            let Some(it) = self.table.item_covering(at) else {
+            let Some(it) = self.item_covering(at) else {
                 return Err(ErrorNumber::AccessError);
             };
             if it.address != at {
@@ -357,7 +383,7 @@ impl<A: Actuator> Device<A> {
         let mut staged = self.mem;
         staged[address as usize..end].copy_from_slice(data);
         let value_in = |mem: &[u8; TABLE_LEN], a: u16| -> i64 {
-            let it = self.table.item_at(a).expect("limit items exist");
+            let it = self.item_at(a).expect("limit items exist");
             it.decode(&mem[a as usize..it.end() as usize])
         };
         for it in items[..n].iter().flatten() {
