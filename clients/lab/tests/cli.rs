@@ -39,14 +39,61 @@ fn replay_prints_the_fixed_json() {
     for (name, d) in cols {
         let dev = d["max_abs_dev"].as_f64().unwrap();
         let tol = match name.as_str() {
-            "goal_current_raw" => 0.5e-3 + 1e-6,
-            "psi_hat_norm" => 1e-3,
+            "goal_current_raw" => 0.5e-3 + 1e-9,
             _ => 1e-6,
         };
         assert!(dev <= tol, "{name}: {dev}");
         assert!(d["row"].as_u64().unwrap() < 1080);
     }
     assert!(cols.contains_key("zeta") && cols.contains_key("u_cmd") && cols.contains_key("psi_dot"));
+}
+
+fn replay_json(config: &str, log: &str, extra: &[&str]) -> serde_json::Value {
+    let out = bin()
+        .args(["replay", "--config"])
+        .arg(repo(config))
+        .arg("--log")
+        .arg(companion(log))
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn over_tolerance(v: &serde_json::Value) -> Vec<String> {
+    let mut bad: Vec<String> = v["columns"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter(|(name, d)| {
+            let tol = if name.as_str() == "goal_current_raw" { 0.5e-3 + 1e-9 } else { 1e-6 };
+            // A NaN deviation (printed as null) counts as over.
+            d["max_abs_dev"].as_f64().is_none_or(|dev| dev.is_nan() || dev > tol)
+        })
+        .map(|(name, _)| name.clone())
+        .collect();
+    bad.sort();
+    bad
+}
+
+#[test]
+fn replay_without_force_holds_every_column_on_both_logs() {
+    for (config, log, rows) in [
+        ("config/headline.toml", "data/best_results/raw/nuss_break_c12a_300.csv", 1080),
+        ("config/paper-pure.toml", "data/best_results/raw/nussbaum_compare_pure_300.csv", 3600),
+    ] {
+        let v = replay_json(config, log, &[]);
+        assert_eq!(v["rows"], rows);
+        assert_eq!(v["time_stamps"], "refined");
+        let cols = v["columns"].as_object().unwrap();
+        assert!(cols.contains_key("kappa_delta") && cols.contains_key("psi_hat_norm"), "{config}");
+        assert!(over_tolerance(&v).is_empty(), "{config}: {:?}", over_tolerance(&v));
+        // --raw-t: t exactly as printed. Only these exceed their tolerance (tests/replay.rs).
+        let v = replay_json(config, log, &["--raw-t"]);
+        assert_eq!(v["time_stamps"], "logged");
+        assert_eq!(over_tolerance(&v), ["current_from_u_raw", "goal_current_raw", "psi_dot"], "{config}");
+    }
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! Controller step (ns per joint per cycle) and replay throughput (rows/s).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use npid::config::{Config, ControllerKind, NnFormName};
+use npid::config::{Config, ControllerKind, PhiFormName};
 use npid::replay::{replay, Log};
 use npid::{Joint, Measurement};
 use std::hint::black_box;
@@ -18,9 +18,10 @@ fn bench_step(c: &mut Criterion) {
     let mut g = c.benchmark_group("step");
     g.throughput(Throughput::Elements(1));
     type Edit = fn(&mut Config);
-    let variants: [(&str, Edit); 4] = [
+    let variants: [(&str, Edit); 5] = [
         ("npid_headline", |_| {}),
-        ("npid_part_a_vector", |c| c.npid.nn_form = NnFormName::Vector),
+        ("npid_headline_32_nodes", |c| c.npid.rbf_nodes = npid::rbf::MAX_RBF_NODES),
+        ("npid_part_a_vector", |c| c.npid.phi_form = PhiFormName::PaperA),
         ("pid_matched", |c| c.controller.kind = ControllerKind::Pid),
         ("pid_ff", |c| c.controller.kind = ControllerKind::PidFf),
     ];

@@ -8,7 +8,7 @@
 use crate::controller::{Centre, ControllerParams, Law};
 use crate::deploy::DeployParams;
 use crate::guard::GuardParams;
-use crate::law::{Feedforward, NnForm, NpidParams};
+use crate::law::{Feedforward, NpidParams};
 use crate::pid::PidParams;
 use crate::rbf::{PhiForm, RbfParams, MAX_RBF_NODES};
 use crate::reference::{ExternalSetpoint, Reference, StepSequence, StepShape};
@@ -174,22 +174,16 @@ pub struct TrackingSection {
     pub disable_anti_windup: bool,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum NnFormName {
-    /// Part B (deployed): scalar psi_hat.
-    #[default]
-    Scalar,
-    /// Part A (paper text): vector psi_hat.
-    Vector,
-}
-
+/// The NN regressor ([`PhiForm`]); psi_hat is a vector of rbf_nodes weights in both.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum PhiFormName {
+    /// What the hardware ran (identified from the logs): x = [e, e_dot, q + h qd_f, Psi],
+    /// centres rotated by one node per input.
     #[default]
-    GridEnergy,
-    DiagEnergy,
+    DeployedVector,
+    /// The paper's eqs. (4)-(5): chi = [Psi, q, qd], shared centres.
+    PaperA,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -213,8 +207,6 @@ pub struct NpidSection {
     pub rbf_center_min: f64,
     pub rbf_center_max: f64,
     pub max_control: f64,
-    #[serde(default)]
-    pub nn_form: NnFormName,
     #[serde(default)]
     pub phi_form: PhiFormName,
     #[serde(default)]
@@ -485,12 +477,9 @@ impl Config {
                 rbf_center_max: n.rbf_center_max,
             },
             max_control: n.max_control,
-            nn_form: match n.nn_form {
-                NnFormName::Scalar => NnForm::ScalarB(match n.phi_form {
-                    PhiFormName::GridEnergy => PhiForm::GridEnergy,
-                    PhiFormName::DiagEnergy => PhiForm::DiagEnergy,
-                }),
-                NnFormName::Vector => NnForm::VectorA,
+            phi_form: match n.phi_form {
+                PhiFormName::DeployedVector => PhiForm::DeployedVector,
+                PhiFormName::PaperA => PhiForm::PaperA,
             },
             disable_freeze_nn_on_saturation: n.disable_freeze_nn_on_saturation,
             disable_freeze_zeta_on_saturation: n.disable_freeze_zeta_on_saturation,

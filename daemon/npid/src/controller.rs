@@ -180,7 +180,7 @@ impl Joint {
                     qd: errors.qd_f,
                     e: errors.e,
                     e_dot: errors.e_dot,
-                    q_ref: reference.q_ref,
+                    q_pred: errors.q_pred,
                 };
                 p.step(st, &errors, &x, reference.qd_ref, dt, f)
             }

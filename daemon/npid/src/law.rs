@@ -2,28 +2,23 @@
 //! show it (npid.md part B, steps 7-12). The direct baseline of eqs. (12)-(13) is the same code
 //! with zeta_leak = 0, tail_kd = 0 and fric_coulomb = 0 (see [`NpidParams::is_direct_baseline`]).
 //!
+//! The NN term: psi_hat is a vector of rbf_nodes weights, kappa_delta = alpha psi_hat_prev . phi,
+//! psi_hat += dt gamma_adapt (alpha Psi^2 phi - sigma_mod psi_hat_prev) while not saturated
+//! (eqs. 6-7 with psi_hat -> -psi_hat, which changes neither kappa nor ||psi_hat||). The
+//! regressor phi is [`PhiForm::DeployedVector`] by default (identified from the logs, see
+//! [`crate::rbf`]).
+//!
 //! Where part A (the paper's text) differs from part B it is selectable:
-//! - [`NnForm::VectorA`]: vector weights psi_hat over phi(chi), chi = [Psi, q, qd],
-//!   kappa_Delta = -alpha psi_hat^T phi, psi_hat_dot = -Gamma (alpha Psi^2 phi + sigma_m psi_hat)
-//!   (eqs. 4-7). Part B's scalar form is [`NnForm::ScalarB`].
+//! - [`PhiForm::PaperA`]: phi over chi = [Psi, q, qd] with shared centres (eqs. 4-5). Its
+//!   weights are stored with the same sign convention, i.e. as -psi_hat of eq. (7).
 //! - part A's e = q_d - q is `predict_horizon_sec = 0` in [`crate::tracking`].
 //!
 //! Everything else (N(zeta) = zeta^2 cos zeta at the previous zeta, the one-sided leak of eq. 14,
 //! the smoothstep tail of eqs. 16-17, the feedforward of eq. 15, saturation of eq. 18) is common.
 
-use crate::rbf::{phi_vector, PhiForm, RbfParams, RegressorInput, MAX_RBF_NODES};
+use crate::rbf::{PhiForm, RbfParams, RegressorInput, MAX_RBF_NODES};
 use crate::tracking::Errors;
 use crate::units::{deg, smoothstep};
-
-/// How the adaptive gain kappa_Delta is formed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum NnForm {
-    /// Part B: scalar psi_hat, kappa_delta = psi_hat_prev * Phi,
-    /// psi_hat += dt gamma_adapt (Phi Psi^2 - sigma_mod psi_hat_prev).
-    ScalarB(PhiForm),
-    /// Part A: vector psi_hat (rbf_nodes weights), see the module docs.
-    VectorA,
-}
 
 /// Velocity-reference feedforward, eq. (15) / B.10: u_fric = fric_coulomb tanh(qd_ref / fric_vel_scale).
 /// Shared with the PID + feedforward baseline.
@@ -67,7 +62,8 @@ pub struct NpidParams {
     pub sigma_mod: f64,
     pub rbf: RbfParams,
     pub max_control: f64,
-    pub nn_form: NnForm,
+    /// The regressor of the NN term.
+    pub phi_form: PhiForm,
     /// Keep adapting psi_hat while saturated (companion switch).
     pub disable_freeze_nn_on_saturation: bool,
     /// Keep adapting zeta while saturated (companion switch).
@@ -98,19 +94,30 @@ impl NpidParams {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NpidState {
     pub zeta: f64,
-    /// Scalar weight (part B); for [`NnForm::VectorA`] its norm, kept in step with the vector.
-    pub psi_hat: f64,
-    pub psi_hat_vec: [f64; MAX_RBF_NODES],
+    /// NN weights; the first rbf_nodes entries are used, the rest stay 0.
+    pub psi_hat: [f64; MAX_RBF_NODES],
 }
 
 impl NpidState {
     pub fn new(p: &NpidParams) -> Self {
-        NpidState { zeta: p.zeta0, psi_hat: 0.0, psi_hat_vec: [0.0; MAX_RBF_NODES] }
+        NpidState { zeta: p.zeta0, psi_hat: [0.0; MAX_RBF_NODES] }
+    }
+
+    /// ||psi_hat|| (the logs' psi_hat_norm).
+    pub fn psi_hat_norm(&self) -> f64 {
+        norm(&self.psi_hat)
     }
 }
 
+#[inline]
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|w| w * w).sum::<f64>().sqrt()
+}
+
 /// Values taken from a log instead of being computed (replay `--force`). Each replaces the
-/// internal before anything downstream uses it; states are replaced after their update.
+/// internal before anything downstream uses it; states are replaced after their update. A
+/// forced psi_hat_norm rescales the weight vector to that norm (its direction is kept; a zero
+/// vector stays zero, having no direction).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Forcing {
     pub kappa_delta: Option<f64>,
@@ -127,7 +134,6 @@ impl Forcing {
 /// The law's internals at one step (the companion log's names).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LawOutput {
-    pub phi: f64,
     pub kappa_delta: f64,
     pub nussbaum_n: f64,
     pub zeta: f64,
@@ -139,36 +145,31 @@ pub struct LawOutput {
     pub u_raw: f64,
     pub u_cmd: f64,
     pub saturated: bool,
+    /// ||psi_hat|| after this step's update.
     pub psi_hat_norm: f64,
+    /// psi_hat after this step's update; entries from `rbf_nodes` on are 0 (see [`Self::psi_hat`]).
+    pub psi_hat: [f64; MAX_RBF_NODES],
+    /// Number of used entries of `psi_hat` (0 for laws without an NN term).
+    pub rbf_nodes: usize,
 }
 
-/// Relative size below which psi_hat_prev is treated as zero when Phi is inferred from a
-/// forced kappa_delta (Phi = kappa / psi_hat_prev is then undefined).
-const PSI_HAT_EPS: f64 = 1e-12;
+impl LawOutput {
+    /// The used part of the weight vector.
+    pub fn psi_hat(&self) -> &[f64] {
+        &self.psi_hat[..self.rbf_nodes.min(MAX_RBF_NODES)]
+    }
+}
 
 impl NpidParams {
     /// One step of part B, steps 7-12. `x` carries q and qd; `qd_ref` drives the feedforward.
     pub fn step(&self, st: &mut NpidState, err: &Errors, x: &RegressorInput, qd_ref: f64, dt: f64, f: &Forcing) -> LawOutput {
         let psi = err.psi;
         // 7. NN term.
+        let n = self.rbf.rbf_nodes.clamp(1, MAX_RBF_NODES);
         let mut phi_buf = [0.0; MAX_RBF_NODES];
-        let (phi, kappa_model) = match self.nn_form {
-            NnForm::ScalarB(form) => {
-                let phi = form.phi(&self.rbf, self.alpha, x);
-                (phi, st.psi_hat * phi)
-            }
-            NnForm::VectorA => {
-                let v = phi_vector(&self.rbf, &[x.psi, x.q, x.qd], &mut phi_buf);
-                let dot: f64 = v.iter().zip(&st.psi_hat_vec).map(|(a, b)| a * b).sum();
-                (0.0, -self.alpha * dot)
-            }
-        };
-        let kappa_delta = f.kappa_delta.unwrap_or(kappa_model);
-        // With kappa forced from a log, the Phi the run used is kappa / psi_hat_prev.
-        let phi = match (f.kappa_delta, self.nn_form) {
-            (Some(k), NnForm::ScalarB(_)) if st.psi_hat.abs() > PSI_HAT_EPS => k / st.psi_hat,
-            _ => phi,
-        };
+        let phi = self.phi_form.phi(&self.rbf, x, &mut phi_buf);
+        let dot: f64 = phi.iter().zip(&st.psi_hat[..n]).map(|(a, b)| a * b).sum();
+        let kappa_delta = f.kappa_delta.unwrap_or(self.alpha * dot);
         // 8. Nussbaum gain at the previous zeta.
         let v = (self.k_delta + kappa_delta) * psi;
         let nussbaum_n = Self::nussbaum(st.zeta);
@@ -183,23 +184,19 @@ impl NpidParams {
         let zeta_rate = psi * v - self.zeta_leak * (st.zeta - self.zeta_soft).max(0.0);
         let zeta_dot = if saturated && !self.disable_freeze_zeta_on_saturation { 0.0 } else { zeta_rate };
         let adapt_nn = !saturated || self.disable_freeze_nn_on_saturation;
-        match self.nn_form {
-            NnForm::ScalarB(_) => {
-                if adapt_nn {
-                    st.psi_hat += dt * self.gamma_adapt * (phi * psi * psi - self.sigma_mod * st.psi_hat);
-                }
-                if let Some(p) = f.psi_hat_norm {
-                    st.psi_hat = p;
-                }
+        if adapt_nn {
+            let a = self.alpha * psi * psi;
+            let g = dt * self.gamma_adapt;
+            for (w, ph) in st.psi_hat[..n].iter_mut().zip(phi) {
+                *w += g * (a * ph - self.sigma_mod * *w);
             }
-            NnForm::VectorA => {
-                if adapt_nn {
-                    let v = &phi_buf[..self.rbf.rbf_nodes];
-                    for (w, ph) in st.psi_hat_vec.iter_mut().zip(v) {
-                        *w -= dt * self.gamma_adapt * (self.alpha * psi * psi * ph + self.sigma_mod * *w);
-                    }
-                }
-                st.psi_hat = st.psi_hat_vec[..self.rbf.rbf_nodes].iter().map(|w| w * w).sum::<f64>().sqrt();
+        }
+        let mut psi_hat_norm = norm(&st.psi_hat[..n]);
+        if let Some(p) = f.psi_hat_norm {
+            if psi_hat_norm > 0.0 {
+                let s = p / psi_hat_norm;
+                st.psi_hat[..n].iter_mut().for_each(|w| *w *= s);
+                psi_hat_norm = norm(&st.psi_hat[..n]);
             }
         }
         st.zeta += dt * zeta_dot;
@@ -207,7 +204,6 @@ impl NpidParams {
             st.zeta = z;
         }
         LawOutput {
-            phi,
             kappa_delta,
             nussbaum_n,
             zeta: st.zeta,
@@ -218,7 +214,9 @@ impl NpidParams {
             u_raw,
             u_cmd,
             saturated,
-            psi_hat_norm: st.psi_hat,
+            psi_hat_norm,
+            psi_hat: st.psi_hat,
+            rbf_nodes: n,
         }
     }
 }

@@ -31,6 +31,8 @@ pub struct TrackingState {
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Errors {
     pub qd_f: f64,
+    /// q + h qd_f, the predicted position the error is taken at (e = q_ref - q_pred).
+    pub q_pred: f64,
     pub e: f64,
     pub e_dot: f64,
     pub e_int: f64,
@@ -46,7 +48,8 @@ impl TrackingParams {
     pub fn step(&self, st: &mut TrackingState, q: f64, qd_raw: f64, q_ref: f64, qd_ref: f64, dt: f64) -> Errors {
         let a = self.qd_lpf_alpha;
         let qd_f = (1.0 - a) * st.qd_f + a * qd_raw;
-        let e = q_ref - (q + self.predict_horizon_sec * qd_f);
+        let q_pred = q + self.predict_horizon_sec * qd_f;
+        let e = q_ref - q_pred;
         let e_dot = (qd_ref - qd_f).clamp(-self.max_abs_e_dot, self.max_abs_e_dot);
         let mut e_int = st.e_int + e * dt;
         if !self.disable_anti_windup {
@@ -58,6 +61,6 @@ impl TrackingParams {
         st.qd_f = qd_f;
         st.e_int = e_int;
         st.psi = psi;
-        Errors { qd_f, e, e_dot, e_int, psi, psi_dot }
+        Errors { qd_f, q_pred, e, e_dot, e_int, psi, psi_dot }
     }
 }

@@ -1,7 +1,7 @@
 //! Zero allocations per controller step, counted by a global allocator.
 
 mod common;
-use npid::config::{ControllerKind, NnFormName, PhiFormName};
+use npid::config::{ControllerKind, PhiFormName};
 use npid::{Joint, Measurement};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -55,10 +55,11 @@ fn allocations_in_steps(joint: &mut Joint, from: usize, steps: usize) -> usize {
 fn controller_steps_do_not_allocate() {
     // Allocation is allowed building the joint (the step sequence's Vec, the config), never after.
     type Edit = Box<dyn Fn(&mut npid::config::Config)>;
-    let variants: [(&str, Edit); 5] = [
-        ("npid scalar grid", Box::new(|_| {})),
-        ("npid scalar diag", Box::new(|c| c.npid.phi_form = PhiFormName::DiagEnergy)),
-        ("npid vector (part A)", Box::new(|c| c.npid.nn_form = NnFormName::Vector)),
+    let variants: [(&str, Edit); 6] = [
+        ("npid deployed vector", Box::new(|_| {})),
+        ("npid deployed vector, 32 nodes", Box::new(|c| c.npid.rbf_nodes = npid::rbf::MAX_RBF_NODES)),
+        ("npid part A", Box::new(|c| c.npid.phi_form = PhiFormName::PaperA)),
+        ("npid, NN adapting while saturated", Box::new(|c| c.npid.disable_freeze_nn_on_saturation = true)),
         ("pid", Box::new(|c| c.controller.kind = ControllerKind::Pid)),
         ("pid_ff", Box::new(|c| c.controller.kind = ControllerKind::PidFf)),
     ];

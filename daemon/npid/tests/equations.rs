@@ -2,9 +2,9 @@
 
 mod common;
 use npid::deploy::{DeployParams, DeployState};
-use npid::law::{Feedforward, NnForm, NpidParams, NpidState, Forcing};
+use npid::law::{Feedforward, Forcing, NpidParams, NpidState};
 use npid::pid::PidParams;
-use npid::rbf::{phi_vector, PhiForm, RbfParams, RegressorInput, MAX_RBF_NODES};
+use npid::rbf::{phi_rotated, PhiForm, RbfParams, RegressorInput, MAX_RBF_NODES};
 use npid::reference::{Reference, StepSequence, StepShape};
 use npid::tracking::{TrackingParams, TrackingState};
 use npid::units::smoothstep;
@@ -85,8 +85,19 @@ fn law_step_by_hand() {
     // zeta0 < zeta_soft: no leak; zeta += dt Psi v.
     close(out.zeta_dot, 0.01 * v, 1e-15);
     close(out.zeta, 0.8856929670 + 0.01 * v / 24.0, 1e-15);
-    // psi_hat += dt gamma_adapt Phi Psi^2.
-    close(out.psi_hat_norm, 8.7187500403 / 24.0 * out.phi * 1e-4, 1e-15);
+    // psi_hat = dt gamma_adapt alpha Psi^2 phi (from 0), phi the deployed regressor.
+    let mut buf = [0.0; MAX_RBF_NODES];
+    let phi = PhiForm::DeployedVector.phi(&p.rbf, &x, &mut buf);
+    let g = 8.7187500403 / 24.0 * 7.1072835468 * 1e-4;
+    assert_eq!(out.rbf_nodes, 11);
+    for (w, ph) in out.psi_hat().iter().zip(phi) {
+        close(*w, g * ph, 1e-18);
+    }
+    let n2: f64 = phi.iter().map(|v| v * v).sum();
+    close(out.psi_hat_norm, g * n2.sqrt(), 1e-16);
+    // Next step: kappa = alpha psi_hat . phi = alpha g ||phi||^2 (same input).
+    let out2 = p.step(&mut st, &err, &x, 0.1, 1.0 / 24.0, &Forcing::NONE);
+    close(out2.kappa_delta, 7.1072835468 * g * n2, 1e-16);
 
     // Saturated: both adaptations frozen, u clamped to max_control.
     let mut st = NpidState::new(&p);
@@ -122,7 +133,7 @@ fn direct_baseline_is_a_configuration() {
 
 #[test]
 fn part_a_vector_form() {
-    let p = NpidParams { nn_form: NnForm::VectorA, ..npid() };
+    let p = NpidParams { phi_form: PhiForm::PaperA, ..npid() };
     let rbf = p.rbf;
     let mut st = NpidState::new(&p);
     let err = npid::tracking::Errors { psi: 0.3, ..Default::default() };
@@ -131,8 +142,9 @@ fn part_a_vector_form() {
     let o1 = p.step(&mut st, &err, &x, 0.0, dt, &Forcing::NONE);
     close(o1.kappa_delta, 0.0, 0.0);
     // psi_hat_1 = -dt Gamma alpha Psi^2 phi; kappa_2 = -alpha psi_hat_1 . phi = dt Gamma alpha^2 Psi^2 |phi|^2
+    // (stored with the opposite sign, which changes neither kappa nor the norm).
     let mut buf = [0.0; MAX_RBF_NODES];
-    let phi = phi_vector(&rbf, &[0.3, 0.2, -0.1], &mut buf);
+    let phi = PhiForm::PaperA.phi(&rbf, &x, &mut buf);
     let phi2: f64 = phi.iter().map(|v| v * v).sum();
     // node 5 is centred at 0: exp(-(0.09 + 0.04 + 0.01) / (2 w^2))
     close(phi[5], (-0.14 / (2.0 * 1.4631904539f64.powi(2))).exp(), 1e-15);
@@ -143,18 +155,40 @@ fn part_a_vector_form() {
 }
 
 #[test]
-fn phi_forms_are_positive_and_distinct() {
+fn deployed_regressor_by_hand() {
     let rbf = RbfParams { rbf_nodes: 11, rbf_width: 1.4631904539, rbf_center_min: -3.2, rbf_center_max: 3.2 };
     close(rbf.centre(0), -3.2, 1e-15);
     close(rbf.centre(5), 0.0, 1e-15);
     close(rbf.centre(10), 3.2, 1e-15);
-    let x = RegressorInput { q: 2.44, ..Default::default() };
-    let a = PhiForm::GridEnergy.phi(&rbf, 7.1072835468, &x);
-    let b = PhiForm::DiagEnergy.phi(&rbf, 7.1072835468, &x);
-    // Near t = 0 of the headline log Phi = kappa / psi_hat_prev = 1.5356 (npid.md B.7: the
-    // grid form is within about 1 % there).
-    assert!((a - 1.5356).abs() / 1.5356 < 0.02, "grid energy {a}");
-    assert!(b > 0.0 && (a - b).abs() > 1e-3);
+    let x = RegressorInput { e: 0.1, e_dot: -0.2, q_pred: 2.44, psi: 0.05, q: 9.0, qd: 9.0 };
+    let mut buf = [0.0; MAX_RBF_NODES];
+    let phi = PhiForm::DeployedVector.phi(&rbf, &x, &mut buf).to_vec();
+    assert_eq!(phi.len(), 11);
+    let w2 = 1.4631904539f64.powi(2);
+    let c = |j: usize| -3.2 + 0.64 * j as f64;
+    // Node i uses centres c[i], c[i-1], c[i-2], c[i-3] (mod 11) for e, e_dot, q_pred, Psi.
+    for i in [0usize, 1, 5, 10] {
+        let cs = [c(i), c((i + 10) % 11), c((i + 9) % 11), c((i + 8) % 11)];
+        let d2: f64 = [0.1, -0.2, 2.44, 0.05].iter().zip(cs).map(|(a, b)| (a - b) * (a - b)).sum();
+        close(phi[i], (-d2 / (2.0 * w2)).exp(), 1e-14);
+    }
+    // q and qd do not enter; part A's form uses them and differs.
+    let y = RegressorInput { q: -1.0, qd: 0.5, ..x };
+    assert_eq!(PhiForm::DeployedVector.phi(&rbf, &y, &mut buf), &phi[..]);
+    let a = PhiForm::PaperA.phi(&rbf, &x, &mut buf).to_vec();
+    assert!(a.iter().zip(&phi).any(|(u, v)| (u - v).abs() > 1e-3));
+    // Rotation 0 is the diagonal layout; the deployed one is rotation 1.
+    let mut b2 = [0.0; MAX_RBF_NODES];
+    assert_eq!(phi_rotated(&rbf, &[0.1, -0.2, 2.44, 0.05], 1, &mut b2), &phi[..]);
+    let d = phi_rotated(&rbf, &[0.1, -0.2, 2.44, 0.05], 0, &mut b2);
+    close(d[5], (-(0.01 + 0.04 + 2.44f64.powi(2) + 0.0025) / (2.0 * w2)).exp(), 1e-15);
+    // A one-node RBF sits at the midpoint.
+    let one = RbfParams { rbf_nodes: 1, ..rbf };
+    close(PhiForm::DeployedVector.phi(&one, &x, &mut buf)[0], (-(0.01 + 0.04 + 2.44f64.powi(2) + 0.0025) / (2.0 * w2)).exp(), 1e-15);
+    // Up to MAX_RBF_NODES nodes, each in (0, 1].
+    let big = RbfParams { rbf_nodes: MAX_RBF_NODES, ..rbf };
+    let v = PhiForm::DeployedVector.phi(&big, &x, &mut buf);
+    assert!(v.len() == MAX_RBF_NODES && v.iter().all(|p| *p > 0.0 && *p <= 1.0));
 }
 
 #[test]
