@@ -79,11 +79,14 @@ res = max(abs(y - 2 * g * x[0] - g * g * x[1]) for x, y in zip(rows, ys))
 out["gamma_link"] = g
 print(f"gamma_link = {g:.10f}  (2g = {c1:.10f}, sqrt(g^2 coef) = {math.sqrt(c2):.10f}, max residual {res:.2e})")
 
-# 5. max_control and saturation (B.11).
+# 5. max_control and saturation (B.11). If any row were clamped, several would sit at the same
+#    max |u|; a single largest row means none saturates and max |u| is only a LOWER bound on
+#    max_control (so no row is treated as saturated below).
 umax = max(abs(x) for x in col("u_cmd"))
-sat = [abs(r["u_cmd"]) >= umax - 1e-10 for r in R]
-out["max_control"] = umax
-print(f"max_control = {umax:.10f}  ({sum(sat)} saturated rows of {len(R)})")
+at_max = sum(abs(r["u_cmd"]) >= umax - 1e-10 for r in R)
+sat = [False] * len(R)
+out["max_control_lower_bound"] = umax
+print(f"max_control > {umax:.10f}  ({at_max} row(s) at max |u| of {len(R)}: not saturated, not identifiable)")
 
 # 6. k_delta (B.8, B.11 without tail or feedforward): u = -N (k + kappa) psi when unsaturated.
 rows, ys = [], []
@@ -104,19 +107,50 @@ for r, s in zip(R, sat):
 print(f"direct zeta law: max |zeta_dot - Psi v| = {worst:.2e}; zeta0 = {R[0]['zeta']:.10f}")
 out["zeta0"] = R[0]["zeta"]
 
-# 8. gamma_adapt, sigma_mod (B.12) with Phi = kappa / psi_hat_prev:
-#    psi_hat_k - psi_hat_k-1 = dt G Phi Psi^2 - dt G sigma psi_hat_k-1 (unsaturated rows).
-rows, ys = [], []
-for k_ in range(1, len(R)):
-    p0, r = R[k_ - 1]["psi_hat_norm"], R[k_]
-    if sat[k_] or p0 < 1e-4:
-        continue
-    phi = r["kappa_delta"] / p0
-    rows.append([DT * phi * r["psi"] ** 2, -DT * p0]); ys.append(r["psi_hat_norm"] - p0)
-G, Gs = lstsq(rows, ys)
-res = statistics.median(abs(y - G * x[0] - Gs * x[1]) / max(abs(y), 1e-12) for x, y in zip(rows, ys))
-out["gamma_adapt"], out["sigma_mod"] = G, Gs / G
-print(f"gamma_adapt = {G:.10f}, sigma_mod = {Gs / G:.10f}  (median relative residual {res:.2e})")
+# 8. alpha, gamma_adapt, sigma_mod with the identified vector NN term (daemon/npid/src/rbf.rs,
+#    PhiForm::DeployedVector): x = [e, e_dot, q_ref - e, Psi], centres rotated one node per input.
+#    With u = psi_hat / (G alpha): u_k = c u_(k-1) + dt Psi^2 phi_k (unsaturated rows),
+#    c = 1 - dt G sigma; kappa_k = (alpha^2 G) u_(k-1).phi_k and psi_hat_norm_k = (alpha G) ||u_k||.
+#    For each c the two scales are linear least squares; c by golden section on the total SSE.
+#    (The earlier scalar model Phi = kappa / psi_hat_prev held only to ~1e-3 and is superseded.)
+NODES, WIDTH, CMIN, CMAX = 11, 1.4631904539, -3.2, 3.2
+CEN = [CMIN + (CMAX - CMIN) * j / (NODES - 1) for j in range(NODES)]
+PHI = []
+for r in R:
+    x = [r["e_rad"], r["e_dot_rad_s"], r["q_ref_rad"] - r["e_rad"], r["psi"]]
+    PHI.append([math.exp(-sum((x[d] - CEN[(i - d) % NODES]) ** 2 for d in range(4)) / (2 * WIDTH ** 2)) for i in range(NODES)])
+
+
+def nn_fit(c):
+    u, s, nrm = [0.0] * NODES, [], []
+    for r, p, sa in zip(R, PHI, sat):
+        s.append(sum(a * b for a, b in zip(u, p)))
+        if not sa:
+            g = DT * r["psi"] ** 2
+            u = [c * a + g * b for a, b in zip(u, p)]
+        nrm.append(math.sqrt(sum(a * a for a in u)))
+    kap, nor = col("kappa_delta"), col("psi_hat_norm")
+    A = sum(x * y for x, y in zip(s, kap)) / sum(x * x for x in s)
+    B = sum(x * y for x, y in zip(nrm, nor)) / sum(x * x for x in nrm)
+    rk = [A * x - y for x, y in zip(s, kap)]
+    rn = [B * x - y for x, y in zip(nrm, nor)]
+    return sum(v * v for v in rk + rn), A, B, max(map(abs, rk)), max(map(abs, rn))
+
+
+lo, hi, gr = 0.9, 1.0, (math.sqrt(5) - 1) / 2
+for _ in range(60):
+    m1, m2 = hi - gr * (hi - lo), lo + gr * (hi - lo)
+    if nn_fit(m1)[0] < nn_fit(m2)[0]:
+        hi = m2
+    else:
+        lo = m1
+c = (lo + hi) / 2
+_, A, B, dk, dn = nn_fit(c)
+alpha = A / B
+G = B / alpha
+out["alpha"], out["gamma_adapt"], out["sigma_mod"] = alpha, G, (1 - c) / (DT * G)
+print(f"alpha = {alpha:.10f}, gamma_adapt = {G:.10f}, sigma_mod = {out['sigma_mod']:.10f}"
+      f"  (max |kappa dev| {dk:.2e}, max |psi_hat_norm dev| {dn:.2e})")
 
 # 9. Current chain (B.13): current_from_u = T u; goal = clamp(slew(bias + sign T u)).
 T = statistics.median(r["current_from_u_raw"] / r["u_cmd"] for r in R if abs(r["u_cmd"]) > 1e-4)
