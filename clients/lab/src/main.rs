@@ -2,13 +2,15 @@
 //! `Args` struct and a `run` function; adding one is a variant here and a module.
 
 mod import;
+mod output;
 mod replay;
+mod sim;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "npid", version, about = "NPID controller tools: log replay, config import")]
+#[command(name = "npid", version, about = "NPID controller tools: log replay, virtual-time runs, config import")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -20,6 +22,8 @@ enum Command {
     Replay(replay::Args),
     /// Turn a companion parameter set (best.json or a run command line) into our TOML config.
     Import(import::Args),
+    /// Closed loop around the virtual actuator in virtual time; writes samples.csv and summary.json.
+    Sim(sim::Args),
 }
 
 fn main() -> ExitCode {
@@ -27,6 +31,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Replay(a) => replay::run(a),
         Command::Import(a) => import::run(a),
+        Command::Sim(a) => sim::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -415,6 +415,20 @@ impl Config {
     }
 
     /// The runtime parameters. Assumes [`Config::validate`] passed (every loader calls it).
+    /// What the run metrics need from this config.
+    pub fn metrics_context(&self) -> crate::metrics::MetricsContext {
+        let sine = self.reference.reference_shape == ReferenceShape::Sine;
+        let step = self.reference.reference_shape == ReferenceShape::Step;
+        crate::metrics::MetricsContext {
+            max_control: self.to_params().law.max_control(),
+            max_current_raw: self.deploy.max_current_raw,
+            frequency_hz: sine.then_some(self.reference.frequency_hz),
+            step_start_sec: if step { Some(self.reference.step_start_sec.unwrap_or(0.0)) } else { None },
+            // The paper's step tables use the last 1.5 s as the tail.
+            tail_sec: 1.5,
+        }
+    }
+
     pub fn to_params(&self) -> ControllerParams {
         let r = &self.reference;
         let reference = match r.reference_shape {

@@ -69,8 +69,9 @@ pub const FORCEABLE: [&str; 4] = ["kappa_delta", "zeta", "psi_hat_norm", "goal_c
 
 /// The logged columns this controller reproduces, with how to read each from a [`Sample`].
 /// NPID-only columns are skipped for PID laws.
-type Getter = fn(&Sample, &ControllerParams) -> f64;
-const COLUMNS: &[(&str, bool, Getter)] = &[
+/// Also the column set of our own sample logs (`npid sim`, the logger), which are a superset.
+pub type Getter = fn(&Sample, &ControllerParams) -> f64;
+pub const COLUMNS: &[(&str, bool, Getter)] = &[
     ("q_ref_rad", false, |s, _| s.reference.q_ref),
     ("qd_ref_rad_s", false, |s, _| s.reference.qd_ref),
     ("qd_meas_rad_s", false, |s, _| s.errors.qd_f),

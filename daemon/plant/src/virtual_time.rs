@@ -107,3 +107,12 @@ impl<A: Actuator> AsyncRead for VirtualPort<A> {
         Poll::Ready(Ok(()))
     }
 }
+
+/// Waiting in virtual time: a bus sequence's pauses advance the plant.
+pub struct Advance<'a, A>(pub &'a VirtualBus<A>);
+
+impl<A: Actuator> dynamixel::sequence::Pause for Advance<'_, A> {
+    async fn pause(&mut self, d: std::time::Duration) {
+        self.0.advance(d.as_secs_f64());
+    }
+}
