@@ -1,10 +1,7 @@
 //! `npid`: offline tools around the controller. Each subcommand lives in its own module with an
 //! `Args` struct and a `run` function; adding one is a variant here and a module.
 
-mod import;
-mod output;
-mod replay;
-mod sim;
+use lab::{import, replay, sim};
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
