@@ -1,0 +1,191 @@
+//! One control cycle over the bus for every joint: one read transaction (Sync Read, or Fast
+//! Sync Read with a fall back to Sync Read), the controller step of each running joint, one write
+//! transaction (Write for one joint, Sync Write for several). Bus errors are counted; N
+//! consecutive failed cycles trip. No allocation after construction (buffers are sized once).
+//!
+//! Generic over the transport, so the same code runs on a serial port, a PTY and the in-memory
+//! bus of the virtual actuator.
+
+use std::time::{Duration, Instant};
+
+use tokio::io::{AsyncRead, AsyncWrite};
+
+use dynamixel::control_table::{addr, PRESENT_BLOCK};
+use dynamixel::units::PresentBlock;
+use dynamixel::{Error as BusError, Master};
+use npid::guard::Trip;
+use npid::{Joint as Controller, Measurement, Sample, StepError};
+
+/// Why a joint stopped being driven.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Fault {
+    /// A controller guard (position, velocity, current, zeta).
+    Guard(Trip),
+    /// N consecutive bus failures.
+    BusErrors { consecutive: u32 },
+    /// The device latched a hardware error (Alert).
+    DeviceAlert { hardware_error_status: u8 },
+    /// A measurement or setpoint was not finite.
+    NotFinite,
+}
+
+/// Per-joint state the cycle keeps.
+pub struct JointSlot {
+    pub id: u8,
+    pub controller: Controller,
+    /// Driven by the controller this cycle.
+    pub running: bool,
+    pub present: PresentBlock,
+    pub alert: bool,
+    /// The last step's output (valid while running).
+    pub sample: Sample,
+    /// The register value written this cycle.
+    pub goal_register: i16,
+    pub fault: Option<Fault>,
+}
+
+/// What a cycle did, for the state stream and the timing histograms.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CycleReport {
+    pub bus_ok: bool,
+    pub bus_time: Duration,
+    pub used_fast_read: bool,
+    pub consecutive_errors: u32,
+    pub bus_errors_total: u64,
+}
+
+pub struct Cycle<T> {
+    pub master: Master<T>,
+    pub joints: Vec<JointSlot>,
+    ids: Vec<u8>,
+    read_buf: Vec<u8>,
+    write_buf: Vec<u8>,
+    fast_read: bool,
+    max_consecutive_errors: u32,
+    consecutive_errors: u32,
+    bus_errors_total: u64,
+}
+
+impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
+    pub fn new(master: Master<T>, joints: Vec<JointSlot>, fast_read: bool, max_consecutive_errors: u32) -> Self {
+        let ids: Vec<u8> = joints.iter().map(|j| j.id).collect();
+        let n = ids.len();
+        Cycle {
+            master,
+            joints,
+            ids,
+            read_buf: vec![0; n * PRESENT_BLOCK.1 as usize],
+            write_buf: vec![0; n * 2],
+            fast_read,
+            max_consecutive_errors,
+            consecutive_errors: 0,
+            bus_errors_total: 0,
+        }
+    }
+
+    pub fn bus_errors_total(&self) -> u64 {
+        self.bus_errors_total
+    }
+
+    /// Reads the present block of every joint. On failure the previous values stay and the
+    /// error is counted; after `max_consecutive_errors` failures every running joint faults.
+    pub async fn read(&mut self) -> CycleReport {
+        let started = Instant::now();
+        let mut used_fast = false;
+        let result = if self.fast_read && self.ids.len() > 1 {
+            used_fast = true;
+            let r = self.master.fast_sync_read(PRESENT_BLOCK.0, PRESENT_BLOCK.1, &self.ids, &mut self.read_buf).await;
+            if r.is_err() {
+                // A missing or slow device spoils the combined reply: fall back this cycle.
+                used_fast = false;
+                self.master.sync_read(PRESENT_BLOCK.0, PRESENT_BLOCK.1, &self.ids, &mut self.read_buf).await
+            } else {
+                r
+            }
+        } else {
+            self.master.sync_read(PRESENT_BLOCK.0, PRESENT_BLOCK.1, &self.ids, &mut self.read_buf).await
+        };
+        if let Ok(alerts) = &result {
+            for (i, j) in self.joints.iter_mut().enumerate() {
+                let block: &[u8; 10] = self.read_buf[i * 10..i * 10 + 10].try_into().expect("10-byte chunks");
+                j.present = PresentBlock::decode(block);
+                j.alert = alerts.get(i);
+            }
+        }
+        // The error itself is not formatted here (that allocates): the caller counts cycles.
+        let ok = result.is_ok();
+        CycleReport {
+            bus_ok: ok,
+            bus_time: started.elapsed(),
+            used_fast_read: used_fast,
+            consecutive_errors: self.consecutive_errors + (!ok) as u32,
+            bus_errors_total: self.bus_errors_total + (!ok) as u64,
+        }
+    }
+
+    /// Ends a cycle: `ok` when both transactions succeeded. N consecutive failed cycles fault
+    /// every running joint. Returns the consecutive failure count.
+    pub fn end_cycle(&mut self, ok: bool) -> u32 {
+        self.account(ok);
+        self.consecutive_errors
+    }
+
+    fn account(&mut self, ok: bool) {
+        if ok {
+            self.consecutive_errors = 0;
+        } else {
+            self.consecutive_errors += 1;
+            self.bus_errors_total += 1;
+            if self.consecutive_errors >= self.max_consecutive_errors {
+                let consecutive = self.consecutive_errors;
+                for j in self.joints.iter_mut().filter(|j| j.running) {
+                    j.fault.get_or_insert(Fault::BusErrors { consecutive });
+                }
+            }
+        }
+    }
+
+    /// Steps every running joint's controller at run time `t` (s). A guard trip or a device
+    /// alert marks the joint faulted; the caller then makes it safe.
+    pub fn step(&mut self, t: f64) {
+        for j in self.joints.iter_mut().filter(|j| j.running && j.fault.is_none()) {
+            if j.alert {
+                j.fault = Some(Fault::DeviceAlert { hardware_error_status: 0 });
+                continue;
+            }
+            let m = Measurement { t, q: j.present.position_rad(), qd_raw: j.present.velocity_rad_s(), present_current_raw: Some(j.present.current as f64) };
+            match j.controller.step(&m) {
+                Ok(s) => {
+                    j.sample = s;
+                    match s.trip {
+                        Some(trip) => j.fault = Some(Fault::Guard(trip)),
+                        None => j.goal_register = s.current.register().clamp(i16::MIN as i32, i16::MAX as i32) as i16,
+                    }
+                }
+                Err(StepError::Tripped(trip)) => j.fault = Some(Fault::Guard(trip)),
+                Err(_) => j.fault = Some(Fault::NotFinite),
+            }
+        }
+    }
+
+    /// Writes Goal Current of every running, unfaulted joint (0 for the others that are in
+    /// current mode is written by the safe-state sequence, not here).
+    pub async fn write(&mut self) -> Result<(), BusError> {
+        let mut n = 0;
+        for j in self.joints.iter().filter(|j| j.running && j.fault.is_none()) {
+            self.write_buf[2 * n..2 * n + 2].copy_from_slice(&j.goal_register.to_le_bytes());
+            self.ids[n] = j.id;
+            n += 1;
+        }
+        let r = match n {
+            0 => Ok(()),
+            1 => self.master.write(self.ids[0], addr::GOAL_CURRENT, &self.write_buf[..2]).await.map(|_| ()),
+            _ => self.master.sync_write(addr::GOAL_CURRENT, 2, &self.ids[..n], &self.write_buf[..2 * n]).await,
+        };
+        // Restore the read ID list.
+        for (k, j) in self.joints.iter().enumerate() {
+            self.ids[k] = j.id;
+        }
+        r
+    }
+}
