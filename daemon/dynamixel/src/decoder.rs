@@ -102,70 +102,68 @@ impl Decoder {
 
     /// Finds the next frame; on success its parameters are in `self.params[..n]`.
     fn scan(&mut self) -> Option<Result<(u8, u8, usize), DecodeError>> {
-        loop {
-            let data = &self.buf[self.head..];
-            // Look for a header; everything before it is garbage.
-            let Some(pos) = find_header(data) else {
-                // Keep a possible partial header at the end.
-                let keep = partial_header_suffix(data);
-                let drop = data.len() - keep;
-                self.skipped += drop as u64;
-                self.head += drop;
-                self.compact();
-                return None;
-            };
-            self.skipped += pos as u64;
-            self.head += pos;
-            let data = &self.buf[self.head..];
-            if data.len() < PREFIX_LEN {
-                self.compact();
-                return None;
-            }
-            let id = data[4];
-            let len = u16::from_le_bytes([data[5], data[6]]);
-            if !is_valid_id(id) {
-                self.head += 1;
-                return Some(Err(DecodeError::BadId { id }));
-            }
-            // INST + CRC at least; a status additionally has its Error byte, checked below.
-            if !(3..=self.max_len).contains(&len) {
-                self.head += 1;
-                return Some(Err(DecodeError::BadLength { id, length: len, min: 3, max: self.max_len }));
-            }
-            let total = PREFIX_LEN + len as usize;
-            if data.len() < total {
-                self.compact();
-                return None;
-            }
-            let packet = &data[..total];
-            let computed = crc16(&packet[..total - 2]);
-            let received = u16::from_le_bytes([packet[total - 2], packet[total - 1]]);
-            if computed != received {
-                self.head += 1;
-                return Some(Err(DecodeError::BadCrc { id, received, computed }));
-            }
-            let inst = packet[PREFIX_LEN];
-            let body = &packet[PREFIX_LEN + 1..total - 2];
-            if !instruction::is_defined(inst) && inst != STATUS {
-                self.head += total;
-                return Some(Err(DecodeError::BadInstruction { id, instruction: inst }));
-            }
-            if inst == STATUS && len < 4 {
-                self.head += total;
-                return Some(Err(DecodeError::BadLength { id, length: len, min: 4, max: self.max_len }));
-            }
-            self.params.clear();
-            if inst == STATUS && id == BROADCAST_ID {
-                // Fast Sync/Bulk Read reply: not stuffed.
-                self.params.extend_from_slice(body);
-            } else if let Err(source) = stuff_aware_unstuff(inst, body, &mut self.params) {
-                self.head += total;
-                return Some(Err(DecodeError::BadStuffing { id, source }));
-            }
-            self.head += total;
-            let n = self.params.len();
-            return Some(Ok((id, inst, n)));
+        let data = &self.buf[self.head..];
+        // Look for a header; everything before it is garbage.
+        let Some(pos) = find_header(data) else {
+            // Keep a possible partial header at the end.
+            let keep = partial_header_suffix(data);
+            let drop = data.len() - keep;
+            self.skipped += drop as u64;
+            self.head += drop;
+            self.compact();
+            return None;
+        };
+        self.skipped += pos as u64;
+        self.head += pos;
+        let data = &self.buf[self.head..];
+        if data.len() < PREFIX_LEN {
+            self.compact();
+            return None;
         }
+        let id = data[4];
+        let len = u16::from_le_bytes([data[5], data[6]]);
+        if !is_valid_id(id) {
+            self.head += 1;
+            return Some(Err(DecodeError::BadId { id }));
+        }
+        // INST + CRC at least; a status additionally has its Error byte, checked below.
+        if !(3..=self.max_len).contains(&len) {
+            self.head += 1;
+            return Some(Err(DecodeError::BadLength { id, length: len, min: 3, max: self.max_len }));
+        }
+        let total = PREFIX_LEN + len as usize;
+        if data.len() < total {
+            self.compact();
+            return None;
+        }
+        let packet = &data[..total];
+        let computed = crc16(&packet[..total - 2]);
+        let received = u16::from_le_bytes([packet[total - 2], packet[total - 1]]);
+        if computed != received {
+            self.head += 1;
+            return Some(Err(DecodeError::BadCrc { id, received, computed }));
+        }
+        let inst = packet[PREFIX_LEN];
+        let body = &packet[PREFIX_LEN + 1..total - 2];
+        if !instruction::is_defined(inst) && inst != STATUS {
+            self.head += total;
+            return Some(Err(DecodeError::BadInstruction { id, instruction: inst }));
+        }
+        if inst == STATUS && len < 4 {
+            self.head += total;
+            return Some(Err(DecodeError::BadLength { id, length: len, min: 4, max: self.max_len }));
+        }
+        self.params.clear();
+        if inst == STATUS && id == BROADCAST_ID {
+            // Fast Sync/Bulk Read reply: not stuffed.
+            self.params.extend_from_slice(body);
+        } else if let Err(source) = stuff_aware_unstuff(inst, body, &mut self.params) {
+            self.head += total;
+            return Some(Err(DecodeError::BadStuffing { id, source }));
+        }
+        self.head += total;
+        let n = self.params.len();
+        Some(Ok((id, inst, n)))
     }
 
     /// Moves unconsumed bytes to the front when that frees a useful amount of room.

@@ -445,13 +445,11 @@ impl<A: Actuator> Device<A> {
                         self.one_turn_position();
                     }
                 }
-                addr::TORQUE_ENABLE => {
-                    if self.torque_on() && !old_torque {
-                        // The watchdog counts from now, not from an old instruction.
-                        self.last_instruction_s = self.time_s;
-                        if self.mode() == operating_mode::POSITION {
-                            self.one_turn_position();
-                        }
+                // At torque-on the watchdog counts from now, not from an old instruction.
+                addr::TORQUE_ENABLE if self.torque_on() && !old_torque => {
+                    self.last_instruction_s = self.time_s;
+                    if self.mode() == operating_mode::POSITION {
+                        self.one_turn_position();
                     }
                 }
                 addr::BUS_WATCHDOG => {

@@ -13,9 +13,7 @@ use plant::{Bus, Device, Joint, JointParams};
 type Sim = VirtualBus<Joint>;
 
 fn sim(ids: &[u8]) -> (Sim, Master<VirtualPort<Joint>>) {
-    let mut params = JointParams::default();
-    params.position_noise_ticks = 0.0;
-    params.velocity_noise_lsb = 0.0;
+    let params = JointParams { position_noise_ticks: 0.0, velocity_noise_lsb: 0.0, ..JointParams::default() };
     let devices = ids
         .iter()
         .map(|&id| Device::new(id, Model::Xm430W350, Joint::new(params.clone(), id as u64, 140f64.to_radians())))

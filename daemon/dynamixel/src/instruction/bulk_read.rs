@@ -27,7 +27,7 @@ pub struct BulkRead<'a> {
 
 impl<'a> BulkRead<'a> {
     pub fn decode(name: &'static str, p: &'a [u8]) -> Result<Self, ParamError> {
-        if p.is_empty() || p.len() % 5 != 0 {
+        if p.is_empty() || !p.len().is_multiple_of(5) {
             return Err(ParamError::length(name, "a non-zero multiple of 5", p.len()));
         }
         let b = BulkRead { records: p };

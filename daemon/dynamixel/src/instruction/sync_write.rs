@@ -19,7 +19,7 @@ impl<'a> SyncWrite<'a> {
         let length = u16_at(p, 2);
         let records = &p[4..];
         let stride = 1 + length as usize;
-        if length == 0 || records.is_empty() || records.len() % stride != 0 {
+        if length == 0 || records.is_empty() || !records.len().is_multiple_of(stride) {
             return Err(ParamError::new(
                 "Sync Write",
                 format!("{} record bytes are not a multiple of 1 + LEN ({stride})", records.len()),
