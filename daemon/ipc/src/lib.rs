@@ -1,1 +1,235 @@
-//! IPC contract (issue 4).
+//! The daemon's public contract (issue 4): iceoryx2 service names under a configurable prefix,
+//! their QoS, and the `#[repr(C)]` message types. See README.md in this crate for the full
+//! contract; `clients/python/npid_ipc.py` mirrors the State and Event layouts.
+//!
+//! - [`types`]: [`State`], [`Setpoint`], [`ControlRequest`]/[`ControlResponse`], [`Event`],
+//!   [`Timing`] and their enums.
+//! - [`services`]: [`Services`] (names + one constructor per service with the QoS of
+//!   [`services::qos`]), [`node`], [`cleanup_dead_nodes`].
+//! - [`Daemon`] / [`Client`]: thin bundles of the ports each side opens.
+
+use core::fmt;
+use core::time::Duration;
+use std::time::Instant;
+
+pub use iceoryx2;
+use iceoryx2::port::client::Client as IoxClient;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::server::Server;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+pub mod services;
+pub mod types;
+
+pub use services::{
+    cleanup_dead_nodes, heartbeat_id, node, qos, valid_joint_name, CleanupReport, ControlService, EventsService,
+    HeartbeatService, Mode, Services, SetpointService, StateService, TimingService,
+};
+pub use types::*;
+
+/// The iceoryx2 service flavour every contract process uses (inter-process, single-threaded
+/// ports: a port is used by the thread that created it).
+pub type Ipc = ipc::Service;
+
+/// Errors of this crate: what was being done, and iceoryx2's error as text.
+#[derive(Debug)]
+pub struct Error {
+    what: String,
+    cause: Option<String>,
+}
+
+impl Error {
+    pub(crate) fn msg(what: String) -> Self {
+        Error { what, cause: None }
+    }
+    pub(crate) fn with(what: String, cause: impl fmt::Debug) -> Self {
+        Error { what, cause: Some(format!("{cause:?}")) }
+    }
+    /// The iceoryx2 error variant, as text (e.g. `DoesNotExist`), if any.
+    pub fn cause(&self) -> Option<&str> {
+        self.cause.as_deref()
+    }
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match &self.cause {
+            Some(c) => write!(f, "{}: {}", self.what, c),
+            None => f.write_str(&self.what),
+        }
+    }
+}
+
+impl std::error::Error for Error {}
+
+pub type StatePublisher = Publisher<Ipc, State, ()>;
+pub type StateSubscriber = Subscriber<Ipc, State, ()>;
+pub type SetpointPublisher = Publisher<Ipc, Setpoint, ()>;
+pub type SetpointSubscriber = Subscriber<Ipc, Setpoint, ()>;
+pub type EventPublisher = Publisher<Ipc, Event, ()>;
+pub type EventSubscriber = Subscriber<Ipc, Event, ()>;
+pub type TimingPublisher = Publisher<Ipc, Timing, ()>;
+pub type TimingSubscriber = Subscriber<Ipc, Timing, ()>;
+pub type ControlServer = Server<Ipc, ControlRequest, (), ControlResponse, ()>;
+pub type ControlClient = IoxClient<Ipc, ControlRequest, (), ControlResponse, ()>;
+
+/// Publisher settings shared by every publisher of the contract: DiscardData backpressure (only
+/// relevant if a service were ever created without safe overflow; with safe overflow the oldest
+/// queued sample is overwritten) and 2 loans (one in flight, one spare).
+pub const PUBLISHER_MAX_LOANED: usize = 2;
+
+fn publisher<P: fmt::Debug + ZeroCopySend>(
+    svc: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, P, ()>,
+) -> Result<Publisher<Ipc, P, ()>, Error> {
+    svc.publisher_builder()
+        .max_loaned_samples(PUBLISHER_MAX_LOANED)
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| Error::with(format!("create publisher on {}", svc.name()), e))
+}
+
+fn subscriber<P: fmt::Debug + ZeroCopySend>(
+    svc: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, P, ()>,
+) -> Result<Subscriber<Ipc, P, ()>, Error> {
+    svc.subscriber_builder()
+        .create()
+        .map_err(|e| Error::with(format!("create subscriber on {}", svc.name()), e))
+}
+
+/// The ports of one joint on the daemon side.
+pub struct DaemonJoint {
+    pub name: String,
+    pub state: StatePublisher,
+    pub setpoint: SetpointSubscriber,
+    _services: (StateService, SetpointService),
+}
+
+/// Every port the daemon owns. Create it on the thread that will use the ports (they are not
+/// `Send`); in npidd that is the IPC thread, fed from the RT thread by a lock-free ring.
+pub struct Daemon {
+    pub services: Services,
+    pub node: Node<Ipc>,
+    pub joints: Vec<DaemonJoint>,
+    pub control: ControlServer,
+    pub events: EventPublisher,
+    pub timing: TimingPublisher,
+    pub heartbeat: Notifier<Ipc>,
+    _services: (ControlService, EventsService, TimingService, HeartbeatService),
+}
+
+impl Daemon {
+    /// Creates (or re-opens, after a restart) every service of the contract for `joints` and
+    /// opens the daemon's ports. `node_name` e.g. "npidd".
+    pub fn open(services: &Services, node_name: &str, joints: &[&str]) -> Result<Self, Error> {
+        let node = node::<Ipc>(node_name)?;
+        let mut js = Vec::with_capacity(joints.len());
+        for &j in joints {
+            let st = services.state(&node, j, Mode::OpenOrCreate)?;
+            let sp = services.setpoint(&node, j, Mode::OpenOrCreate)?;
+            js.push(DaemonJoint {
+                name: j.to_owned(),
+                state: publisher(&st)?,
+                setpoint: subscriber(&sp)?,
+                _services: (st, sp),
+            });
+        }
+        let control = services.control(&node, Mode::OpenOrCreate)?;
+        let events = services.events(&node, Mode::OpenOrCreate)?;
+        let timing = services.timing(&node, Mode::OpenOrCreate)?;
+        let heartbeat = services.heartbeat(&node, Mode::OpenOrCreate)?;
+        let server = control
+            .server_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| Error::with(format!("create server on {}", control.name()), e))?;
+        let notifier = heartbeat
+            .notifier_builder()
+            .default_event_id(EventId::new(heartbeat_id::BEAT))
+            .create()
+            .map_err(|e| Error::with(format!("create notifier on {}", heartbeat.name()), e))?;
+        Ok(Daemon {
+            services: services.clone(),
+            events: publisher(&events)?,
+            timing: publisher(&timing)?,
+            node,
+            joints: js,
+            control: server,
+            heartbeat: notifier,
+            _services: (control, events, timing, heartbeat),
+        })
+    }
+
+    /// Notifies one heartbeat. A missed deadline (the previous beat is older than
+    /// `qos::HEARTBEAT_DEADLINE`) is reported as Err but the beat was still delivered.
+    pub fn beat(&self) -> Result<usize, Error> {
+        self.heartbeat.notify().map_err(|e| Error::with("heartbeat".into(), e))
+    }
+}
+
+/// A client's view: a node plus constructors for the ports a client needs. Every port is
+/// opened with [`Mode::Open`], so it fails (`DoesNotExist`) while no daemon created the service.
+pub struct Client {
+    pub services: Services,
+    pub node: Node<Ipc>,
+}
+
+impl Client {
+    pub fn new(services: &Services, node_name: &str) -> Result<Self, Error> {
+        Ok(Client { services: services.clone(), node: node::<Ipc>(node_name)? })
+    }
+
+    /// Joints that have a state service under the prefix.
+    pub fn joints(&self) -> Result<Vec<String>, Error> {
+        self.services.list_joints(self.node.config())
+    }
+
+    pub fn state_subscriber(&self, joint: &str) -> Result<StateSubscriber, Error> {
+        subscriber(&self.services.state(&self.node, joint, Mode::Open)?)
+    }
+
+    pub fn setpoint_publisher(&self, joint: &str) -> Result<SetpointPublisher, Error> {
+        publisher(&self.services.setpoint(&self.node, joint, Mode::Open)?)
+    }
+
+    pub fn events_subscriber(&self) -> Result<EventSubscriber, Error> {
+        subscriber(&self.services.events(&self.node, Mode::Open)?)
+    }
+
+    pub fn timing_subscriber(&self) -> Result<TimingSubscriber, Error> {
+        subscriber(&self.services.timing(&self.node, Mode::Open)?)
+    }
+
+    pub fn control_client(&self) -> Result<ControlClient, Error> {
+        let svc = self.services.control(&self.node, Mode::Open)?;
+        svc.client_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| Error::with(format!("create client on {}", svc.name()), e))
+    }
+
+    pub fn heartbeat_listener(&self) -> Result<Listener<Ipc>, Error> {
+        let svc = self.services.heartbeat(&self.node, Mode::Open)?;
+        svc.listener_builder()
+            .create()
+            .map_err(|e| Error::with(format!("create listener on {}", svc.name()), e))
+    }
+
+    /// Sends `req` and polls for the response until `timeout` (1 ms steps). Blocking; not for an
+    /// RT thread. Err on timeout or when no server is connected.
+    pub fn request(&self, client: &ControlClient, req: ControlRequest, timeout: Duration) -> Result<ControlResponse, Error> {
+        let pending = client.send_copy(req).map_err(|e| Error::with("send control request".into(), e))?;
+        let start = Instant::now();
+        loop {
+            if let Some(resp) = pending.receive().map_err(|e| Error::with("receive control response".into(), e))? {
+                return Ok(*resp.payload());
+            }
+            if start.elapsed() >= timeout {
+                return Err(Error::msg(format!("no control response within {timeout:?}")));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+}
