@@ -122,9 +122,8 @@ pub struct Daemon {
 
 impl Daemon {
     /// Creates (or re-opens, after a restart) every service of the contract for `joints` and
-    /// opens the daemon's ports. `node_name` e.g. "npidd".
-    pub fn open(services: &Services, node_name: &str, joints: &[&str]) -> Result<Self, Error> {
-        let node = node::<Ipc>(node_name)?;
+    /// opens the daemon's ports on `node` (see [`node`]; e.g. `node::<Ipc>("npidd")`).
+    pub fn open(services: &Services, node: Node<Ipc>, joints: &[&str]) -> Result<Self, Error> {
         let mut js = Vec::with_capacity(joints.len());
         for &j in joints {
             let st = services.state(&node, j, Mode::OpenOrCreate)?;
@@ -177,8 +176,8 @@ pub struct Client {
 }
 
 impl Client {
-    pub fn new(services: &Services, node_name: &str) -> Result<Self, Error> {
-        Ok(Client { services: services.clone(), node: node::<Ipc>(node_name)? })
+    pub fn new(services: &Services, node: Node<Ipc>) -> Self {
+        Client { services: services.clone(), node }
     }
 
     /// Joints that have a state service under the prefix.
