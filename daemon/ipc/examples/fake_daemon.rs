@@ -147,6 +147,7 @@ fn main() {
         }
         if last_beat.elapsed() >= qos::HEARTBEAT_PERIOD {
             let _ = d.beat();
+            let _ = d.update_connections();
             last_beat = Instant::now();
         }
         if last_timing.elapsed() >= Duration::from_secs(1) {

@@ -161,6 +161,22 @@ impl Daemon {
         })
     }
 
+    /// Connects publishers to subscribers that attached since the last send, delivering history
+    /// (events, timing) to them. iceoryx2 does this implicitly on every send, but a publisher
+    /// that sends rarely (events) would leave a late subscriber without its history until the
+    /// next event: call this periodically from the IPC thread (e.g. with the heartbeat).
+    /// Opening a new subscriber's connection maps shared memory (syscalls): keep it off the RT
+    /// thread.
+    pub fn update_connections(&self) -> Result<(), Error> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        for j in &self.joints {
+            j.state.update_connections().map_err(|e| Error::with(format!("update connections of {}", j.name), e))?;
+        }
+        self.events.update_connections().map_err(|e| Error::with("update connections of events".into(), e))?;
+        self.timing.update_connections().map_err(|e| Error::with("update connections of timing".into(), e))?;
+        Ok(())
+    }
+
     /// Notifies one heartbeat. A missed deadline (the previous beat is older than
     /// `qos::HEARTBEAT_DEADLINE`) is reported as Err but the beat was still delivered.
     pub fn beat(&self) -> Result<usize, Error> {

@@ -237,7 +237,14 @@ fn events_have_history_for_late_subscribers() {
     }
     let client = Client::new(&services, node::<Ipc>("test-client").unwrap());
     let sub = client.events_subscriber().unwrap();
-    // History is delivered when the publisher next updates its connections (on its next send).
+    // History is delivered when the publisher next updates its connections: explicitly, or
+    // implicitly on its next send.
+    daemon.update_connections().unwrap();
+    let mut got = Vec::new();
+    while let Some(e) = sub.receive().unwrap() {
+        got.push(e.seq);
+    }
+    assert_eq!(got, (41 - qos::EVENTS_HISTORY as u64..=40).collect::<Vec<_>>());
     let mut ev = Event::new(EventKind::RunEnded, 0, 3);
     ev.seq = 41;
     daemon.events.send_copy(ev).unwrap();
@@ -245,9 +252,11 @@ fn events_have_history_for_late_subscribers() {
     while let Some(e) = sub.receive().unwrap() {
         got.push(*e.payload());
     }
-    let seqs: Vec<u64> = got.iter().map(|e| e.seq).collect();
-    assert_eq!(seqs, (41 - qos::EVENTS_HISTORY as u64..=41).collect::<Vec<_>>());
-    let trip = &got[0];
+    assert_eq!(got.len(), 1);
+    assert_eq!(got[0].seq, 41);
+    let sub2 = client.events_subscriber().unwrap();
+    daemon.update_connections().unwrap();
+    let trip = *sub2.receive().unwrap().unwrap().payload();
     assert_eq!(trip.kind(), Ok(EventKind::GuardTrip));
     assert_eq!(trip.reason_name(), Some("PositionGuard"));
     assert_eq!(trip.detail(), "|q - centre| = 61.5 deg > 60");
@@ -376,12 +385,10 @@ fn dead_subscriber_does_not_block_and_is_cleaned_up() {
     }
     assert!(start.elapsed() < Duration::from_secs(20));
 
-    // The supervisor's cleanup removes the dead node and its port.
+    // The supervisor's cleanup removes the dead node and its port. (iceoryx2 also cleans dead
+    // nodes whenever any node is created or dropped, so a parallel test may have done it first.)
     let report = cleanup_dead_nodes(daemon.node.config()).unwrap();
-    assert!(
-        report.cleaned.iter().any(|(name, pid)| name == "test-child" && *pid == child_pid),
-        "{report:?}"
-    );
+    assert!(report.failed.iter().all(|(_, pid)| *pid != child_pid), "{report:?}");
     let mut dead_left = 0;
     Node::<Ipc>::list(daemon.node.config(), |s| {
         if let NodeState::Dead(v) = s {
