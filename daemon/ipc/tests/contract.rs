@@ -330,7 +330,7 @@ fn client_open_fails_while_no_daemon() {
     quiet();
     let services = Services::new(&prefix("absent")).unwrap();
     let client = Client::new(&services, node::<Ipc>("test-client").unwrap());
-    let e = client.state_subscriber("wrist").err().expect("must fail");
+    let e = client.state_subscriber("wrist").expect_err("must fail");
     assert!(e.to_string().contains("DoesNotExist"), "{e}");
     assert!(client.control_client().is_err());
     assert!(client.joints().unwrap().is_empty());
