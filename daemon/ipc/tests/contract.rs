@@ -403,3 +403,42 @@ fn dead_subscriber_does_not_block_and_is_cleaned_up() {
     // After cleanup the publisher has no receiver left and keeps working.
     assert_eq!(daemon.joints[0].state.send_copy(state(10_001)).unwrap(), 0);
 }
+
+#[test]
+fn a_silent_daemon_is_detected_by_the_heartbeat_deadline() {
+    use ::ipc::iceoryx2::prelude::{WaitSetAttachmentId, WaitSetBuilder};
+    quiet();
+    let services = Services::new(&prefix("hbdl")).unwrap();
+    let daemon = Daemon::open(&services, node::<Ipc>("test-daemon").unwrap(), &["wrist"]).unwrap();
+    let client = Client::new(&services, node::<Ipc>("test-supervisor").unwrap());
+    let listener = client.heartbeat_listener().unwrap();
+    let waitset = WaitSetBuilder::new().create::<Ipc>().unwrap();
+    let guard = waitset.attach_deadline(&listener, Duration::from_millis(200)).unwrap();
+
+    let step = |beat: bool| -> (usize, usize) {
+        if beat {
+            daemon.beat().unwrap();
+        }
+        let (mut b, mut m) = (0, 0);
+        waitset
+            .wait_and_process_once_with_timeout(
+                |id: WaitSetAttachmentId<Ipc>| {
+                    if id.has_event_from(&guard) {
+                        listener.try_wait(|_| b += 1).unwrap();
+                    } else if id.has_missed_deadline(&guard) {
+                        m += 1;
+                    }
+                    CallbackProgression::Continue
+                },
+                Duration::from_secs(5),
+            )
+            .unwrap();
+        (b, m)
+    };
+    let (beats, missed) = step(true);
+    assert!(beats >= 1 && missed == 0, "beats {beats} missed {missed}");
+    let t = Instant::now();
+    let (beats, missed) = step(false); // the daemon goes silent
+    assert!(missed >= 1, "beats {beats} missed {missed}");
+    assert!(t.elapsed() < Duration::from_secs(4), "woken by the deadline, not the timeout");
+}
