@@ -1,0 +1,10 @@
+//! `npidd`: the real-time NPID control daemon (ARCHITECTURE.md §2, §4).
+//!
+//! The binary (`src/main.rs`) is built on this library. [`rt`] holds the pieces of the control
+//! cycle that must be real-time safe: the SCHED_FIFO thread ([`rt::thread`]), the absolute-deadline
+//! periodic timer ([`rt::clock`]), the preallocated timing histograms and their lock-free hand-off
+//! to a non-RT thread ([`rt::stats`]), and the non-blocking SPSC rings between the RT thread and the
+//! IPC thread ([`rt::ring`]). Nothing on the RT thread's cycle path allocates, locks, logs or does
+//! file I/O; `tests/rt_alloc.rs` proves the allocation part.
+
+pub mod rt;
