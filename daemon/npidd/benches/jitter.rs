@@ -7,7 +7,8 @@
 //! ```
 //!
 //! `rt`: our loop exactly as the daemon runs it: `rt::thread::spawn` (mlockall, SCHED_FIFO,
-//! pre-faulted stack), `Period::wait_next` (clock_nanosleep TIMER_ABSTIME), a state sample pushed
+//! pre-faulted stack, PM QoS `/dev/cpu_dma_latency` 0 as cyclictest sets by default),
+//! `Period::wait_next` (clock_nanosleep TIMER_ABSTIME), a state sample pushed
 //! through an `rt::ring` to a non-RT consumer, `rt::stats` recording and publishing to a non-RT
 //! reader. `tokio`: a current-thread tokio runtime on a thread with the same RT settings,
 //! paced by `tokio::time::interval` (missed ticks skipped); lateness = now - the tick's
@@ -161,7 +162,7 @@ fn main() {
     println!(
         "RESULT mode={} interval_us={} samples={} p50_us={} p99_us={} p999_us={} max_us={} \
          mean_us={:.1} overruns={} skipped={} saturated={} ring_drops={} policy={} priority={} \
-         memory_locked={} cpus={:?} warnings={}",
+         memory_locked={} cpu_dma_latency_us={} cpus={:?} warnings={}",
         a.mode,
         a.interval_us,
         l.count,
@@ -177,6 +178,7 @@ fn main() {
         applied.policy,
         applied.priority,
         applied.memory_locked,
+        applied.cpu_dma_latency_us.map_or("none".to_string(), |v| v.to_string()),
         applied.cpus,
         applied.warnings.len()
     );

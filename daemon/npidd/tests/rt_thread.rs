@@ -126,3 +126,32 @@ fn memory_lock_is_once_per_process_and_reported() {
         assert!(first.is_ok(), "{first:?}");
     }
 }
+
+#[test]
+fn pm_qos_latency_is_held_or_refused_with_a_typed_warning() {
+    let a = run(cfg(10));
+    match a.warnings.iter().find(|w| matches!(w, RtWarning::CpuDmaLatencyRefused { .. })) {
+        None => assert_eq!(a.cpu_dma_latency_us, Some(0)),
+        Some(w) => {
+            assert!(!is_root() || !std::path::Path::new("/dev/cpu_dma_latency").exists(), "{w}");
+            assert_eq!(a.cpu_dma_latency_us, None);
+        }
+    }
+    // Once per process: the first value wins.
+    assert_eq!(thread::hold_cpu_dma_latency(100).ok(), a.cpu_dma_latency_us);
+}
+
+#[test]
+fn a_refused_fifo_falls_back_even_from_a_real_time_parent() {
+    if !is_root() {
+        return; // needs SCHED_FIFO for the parent; the unprivileged path is tested above
+    }
+    let parent = thread::spawn(cfg(50), |applied| {
+        assert_eq!(applied.policy, Policy::Fifo);
+        run(cfg(0)) // spawned from a FIFO thread: inherits FIFO 50 until the fallback
+    })
+    .unwrap();
+    let child = parent.join().unwrap();
+    assert_eq!((child.policy, child.priority), (Policy::Other, 0));
+    assert!(child.warnings.iter().any(|w| matches!(w, RtWarning::InvalidPriority { requested: 0, .. })));
+}

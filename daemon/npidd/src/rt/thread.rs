@@ -33,6 +33,11 @@ pub struct RtConfig {
     /// Bytes of stack to touch before the loop so the loop takes no stack page faults
     /// (clamped to `stack_size` less a 64 KiB margin).
     pub prefault_stack: usize,
+    /// Hold this PM QoS CPU latency target (µs) on `/dev/cpu_dma_latency` for the rest of the
+    /// process (once per process; the first value wins), as cyclictest does by default. 0 keeps
+    /// the CPUs out of deep idle states (on this VM's `haltpoll` cpuidle it halves the 1 kHz
+    /// median wake lateness); it costs power. `None` leaves power management alone.
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 impl Default for RtConfig {
@@ -44,6 +49,7 @@ impl Default for RtConfig {
             lock_memory: true,
             stack_size: 2 << 20,
             prefault_stack: 512 << 10,
+            cpu_dma_latency_us: Some(0),
         }
     }
 }
@@ -92,6 +98,9 @@ pub enum RtWarning {
     /// The CPU set could not be applied (CPU does not exist or is outside the cpuset); the
     /// inherited affinity is kept.
     AffinityRefused { requested: Vec<usize>, errno: Errno },
+    /// `/dev/cpu_dma_latency` could not be opened or written: deep CPU idle states stay
+    /// allowed and wake lateness is higher.
+    CpuDmaLatencyRefused { requested_us: u32, errno: Errno },
 }
 
 fn fmt_limit(l: Option<u64>) -> String {
@@ -134,6 +143,12 @@ impl std::fmt::Display for RtWarning {
                 "CPU affinity {requested:?} refused ({errno}: {}): keeping the inherited affinity",
                 errno.desc()
             ),
+            RtWarning::CpuDmaLatencyRefused { requested_us, errno } => write!(
+                f,
+                "PM QoS /dev/cpu_dma_latency={requested_us}us refused ({errno}: {}): deep CPU idle \
+                 states stay allowed, wake lateness will be higher",
+                errno.desc()
+            ),
         }
     }
 }
@@ -153,6 +168,8 @@ pub struct Applied {
     pub memory_locked: bool,
     /// Bytes of stack touched before the loop.
     pub stack_prefaulted: usize,
+    /// The PM QoS CPU latency target this process holds (µs), if any.
+    pub cpu_dma_latency_us: Option<u32>,
     /// What was refused; empty when everything asked for is in force.
     pub warnings: Vec<RtWarning>,
 }
@@ -168,12 +185,14 @@ impl std::fmt::Display for Applied {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "policy={} priority={} cpus={:?} memory_locked={} stack_prefaulted={} warnings={}",
+            "policy={} priority={} cpus={:?} memory_locked={} stack_prefaulted={} \
+             cpu_dma_latency_us={:?} warnings={}",
             self.policy,
             self.priority,
             self.cpus,
             self.memory_locked,
             self.stack_prefaulted,
+            self.cpu_dma_latency_us,
             self.warnings.len()
         )
     }
@@ -199,6 +218,33 @@ pub fn lock_memory() -> Result<(), RtWarning> {
         errno,
         rlimit_memlock: rlimit(libc::RLIMIT_MEMLOCK),
     })
+}
+
+static DMA_LATENCY: OnceLock<Result<(std::fs::File, u32), Errno>> = OnceLock::new();
+
+/// Write `us` to `/dev/cpu_dma_latency` and keep the file open for the rest of the process (the
+/// kernel drops the request when it is closed). Once per process: later calls return the first
+/// call's outcome and value.
+pub fn hold_cpu_dma_latency(us: u32) -> Result<u32, RtWarning> {
+    let r = DMA_LATENCY.get_or_init(|| {
+        use std::io::Write;
+        let err = |e: std::io::Error| Errno::from_raw(e.raw_os_error().unwrap_or(libc::EIO));
+        let mut f = std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency").map_err(err)?;
+        f.write_all(&(us.min(i32::MAX as u32) as i32).to_ne_bytes()).map_err(err)?;
+        Ok((f, us))
+    });
+    match r {
+        Ok((_, held)) => Ok(*held),
+        Err(errno) => Err(RtWarning::CpuDmaLatencyRefused { requested_us: us, errno: *errno }),
+    }
+}
+
+/// The PM QoS CPU latency target held by [`hold_cpu_dma_latency`], if any.
+pub fn cpu_dma_latency() -> Option<u32> {
+    match DMA_LATENCY.get() {
+        Some(Ok((_, us))) => Some(*us),
+        _ => None,
+    }
 }
 
 /// Whether [`lock_memory`] has succeeded in this process.
@@ -312,9 +358,20 @@ pub fn apply_to_current_thread(cfg: &RtConfig) -> Applied {
             warnings.push(RtWarning::AffinityRefused { requested: cfg.cpus.clone(), errno });
         }
     }
+    if let Some(us) = cfg.cpu_dma_latency_us {
+        if let Err(w) = hold_cpu_dma_latency(us) {
+            warnings.push(w);
+        }
+    }
     let want = cfg.prefault_stack.min(cfg.stack_size.saturating_sub(64 << 10));
     let stack_prefaulted = prefault_stack(want);
     let fifo = set_fifo(cfg.priority);
+    if fifo.is_err() {
+        // Fall back explicitly: a thread spawned by a real-time thread inherits its policy.
+        let other = libc::sched_param { sched_priority: 0 };
+        // SAFETY: valid thread handle (self) and param; lowering the policy is always allowed.
+        unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &other) };
+    }
     let (policy, priority) = current_policy();
     match fifo {
         Err(w) => warnings.push(w),
@@ -329,6 +386,7 @@ pub fn apply_to_current_thread(cfg: &RtConfig) -> Applied {
         cpus: current_cpus(),
         memory_locked: memory_locked(),
         stack_prefaulted,
+        cpu_dma_latency_us: cpu_dma_latency(),
         warnings,
     }
 }
