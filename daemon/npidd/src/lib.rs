@@ -15,3 +15,6 @@ pub mod cycle;
 pub mod exit;
 pub mod rt;
 pub mod trip_file;
+pub mod messages;
+pub mod plan;
+pub mod rt_loop;

@@ -1,0 +1,169 @@
+//! What a run is: per joint, the controller parameters and the reference, built and validated
+//! on the IPC thread (allocation and error text are fine there) and handed to the RT thread as a
+//! ready value.
+
+use npid::config::{Config, ReferenceShape as CfgShape};
+use npid::ControllerParams;
+
+use ipc::{ControlRequest, ParamKey, RefusalReason, ReferenceShape, ReferenceSpec};
+
+/// A run ready to start.
+#[derive(Debug, Clone)]
+pub struct RunPlan {
+    pub controllers: Vec<ControllerParams>,
+    /// The configs the parameters came from (the logger records them).
+    pub configs: Vec<Config>,
+    pub duration_s: f64,
+    /// The reference comes from the setpoint service.
+    pub external: bool,
+}
+
+/// A refusal with its reason and text.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Refusal {
+    pub reason: RefusalReason,
+    pub detail: String,
+}
+
+impl Refusal {
+    pub fn new(reason: RefusalReason, detail: impl Into<String>) -> Self {
+        Refusal { reason, detail: detail.into() }
+    }
+}
+
+/// Which section of the controller config holds a tunable key.
+fn section_of(cfg: &toml::Table, key: &str) -> Option<String> {
+    cfg.iter().find_map(|(name, v)| match v {
+        toml::Value::Table(t) if t.contains_key(key) => Some(name.clone()),
+        _ => None,
+    })
+}
+
+/// Applies `(key, value)` pairs to a controller config and re-validates it with the controller's
+/// own checks: an out-of-range value is refused with the key and range, never clamped.
+pub fn apply_params(cfg: &Config, params: &[(ParamKey, f64)], file: &str) -> Result<Config, Refusal> {
+    let mut table: toml::Table = toml::from_str(&cfg.to_toml_string()).expect("a config round-trips through TOML");
+    for &(key, value) in params {
+        if !value.is_finite() {
+            return Err(Refusal::new(RefusalReason::NotFinite, format!("{} = {value} is not finite", key.key())));
+        }
+        let Some(section) = section_of(&table, key.key()) else {
+            return Err(Refusal::new(RefusalReason::UnknownKey, format!("{} is not a key of this controller", key.key())));
+        };
+        let t = table.get_mut(&section).and_then(|v| v.as_table_mut()).expect("section exists");
+        // Keep integers integers (command_sign, rbf_nodes, ...).
+        let v = match t.get(key.key()) {
+            Some(toml::Value::Integer(_)) if value.fract() == 0.0 => toml::Value::Integer(value as i64),
+            _ => toml::Value::Float(value),
+        };
+        t.insert(key.key().to_string(), v);
+    }
+    let text = toml::to_string(&table).expect("serialises");
+    Config::from_toml_str(&text, file).map_err(|e| Refusal::new(RefusalReason::OutOfEnvelope, e.to_string()))
+}
+
+/// Applies a request's reference spec (NaN fields: as configured) to a config.
+pub fn apply_reference(cfg: &Config, spec: &ReferenceSpec, file: &str) -> Result<Config, Refusal> {
+    let shape = ReferenceShape::try_from(spec.shape).map_err(|v| Refusal::new(RefusalReason::BadRequest, format!("reference shape {v} is undefined")))?;
+    let mut c = cfg.clone();
+    let set = |dst: &mut f64, v: f64| {
+        if !v.is_nan() {
+            *dst = v;
+        }
+    };
+    for (name, v) in [
+        ("amplitude_deg", spec.amplitude_deg),
+        ("frequency_hz", spec.frequency_hz),
+        ("duration_s", spec.duration_s),
+        ("soft_start_s", spec.soft_start_s),
+        ("step_deg", spec.step_deg),
+        ("step_time_s", spec.step_time_s),
+        ("center_deg", spec.center_deg),
+    ] {
+        if v.is_infinite() {
+            return Err(Refusal::new(RefusalReason::NotFinite, format!("reference {name} = {v} is not finite")));
+        }
+    }
+    match shape {
+        ReferenceShape::Config => {}
+        ReferenceShape::Sine => c.reference.reference_shape = CfgShape::Sine,
+        ReferenceShape::Step => c.reference.reference_shape = CfgShape::Step,
+        ReferenceShape::Hold => c.reference.reference_shape = CfgShape::Hold,
+        ReferenceShape::External => c.reference.reference_shape = CfgShape::External,
+    }
+    set(&mut c.reference.amplitude_deg, spec.amplitude_deg);
+    set(&mut c.reference.frequency_hz, spec.frequency_hz);
+    set(&mut c.reference.soft_start_sec, spec.soft_start_s);
+    set(&mut c.run.duration, spec.duration_s);
+    if !spec.step_deg.is_nan() {
+        c.reference.step_delta_deg = Some(spec.step_deg);
+        c.reference.step_sequence_deg = None;
+    }
+    if !spec.step_time_s.is_nan() {
+        c.reference.step_start_sec = Some(spec.step_time_s);
+    }
+    if !spec.center_deg.is_nan() {
+        c.startup.start_center_deg = spec.center_deg;
+    }
+    // The envelope: the commanded motion must fit inside the position guard.
+    let reach = c.reference.amplitude_deg.abs().max(c.reference.step_delta_deg.unwrap_or(0.0).abs());
+    if let Some(guard) = c.guard.q_abs_guard_deg {
+        if reach > guard {
+            return Err(Refusal::new(RefusalReason::OutOfEnvelope, format!("reference reaches {reach} deg from the centre, beyond q_abs_guard_deg = {guard}")));
+        }
+    }
+    let text = c.to_toml_string();
+    Config::from_toml_str(&text, file).map_err(|e| Refusal::new(RefusalReason::OutOfEnvelope, e.to_string()))
+}
+
+/// Builds the plan of a StartRun request for every joint.
+pub fn plan_for(configs: &[Config], files: &[String], req: &ControlRequest) -> Result<RunPlan, Refusal> {
+    let mut out = Vec::with_capacity(configs.len());
+    for (cfg, file) in configs.iter().zip(files) {
+        let params: Vec<(ParamKey, f64)> = req
+            .params()
+            .iter()
+            .map(|p| ParamKey::try_from(p.key).map(|k| (k, p.value)).map_err(|k| Refusal::new(RefusalReason::UnknownKey, format!("parameter key {k} is undefined"))))
+            .collect::<Result<_, _>>()?;
+        let c = apply_params(cfg, &params, file)?;
+        out.push(apply_reference(&c, &req.reference, file)?);
+    }
+    let duration_s = out[0].run.duration;
+    let external = out[0].reference.reference_shape == CfgShape::External;
+    Ok(RunPlan { controllers: out.iter().map(Config::to_params).collect(), configs: out, duration_s, external })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn headline() -> Config {
+        Config::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/headline.toml"))).unwrap()
+    }
+
+    #[test]
+    fn params_apply_and_are_range_checked() {
+        let c = apply_params(&headline(), &[(ParamKey::KDelta, 0.2)], "headline").unwrap();
+        assert_eq!(c.npid.k_delta, 0.2);
+        let e = apply_params(&headline(), &[(ParamKey::MaxControl, -1.0)], "headline").unwrap_err();
+        assert_eq!(e.reason, RefusalReason::OutOfEnvelope);
+        assert!(e.detail.contains("max_control"), "{}", e.detail);
+        let e = apply_params(&headline(), &[(ParamKey::GammaLink, f64::NAN)], "headline").unwrap_err();
+        assert_eq!(e.reason, RefusalReason::NotFinite);
+    }
+
+    #[test]
+    fn reference_outside_the_guard_is_refused() {
+        let mut spec = ReferenceSpec::default();
+        spec.amplitude_deg = 50.0;
+        let e = apply_reference(&headline(), &spec, "headline").unwrap_err();
+        assert_eq!(e.reason, RefusalReason::OutOfEnvelope);
+        spec.amplitude_deg = 5.0;
+        spec.duration_s = 2.0;
+        let c = apply_reference(&headline(), &spec, "headline").unwrap();
+        assert_eq!((c.reference.amplitude_deg, c.run.duration), (5.0, 2.0));
+        spec.frequency_hz = f64::INFINITY;
+        assert_eq!(apply_reference(&headline(), &spec, "headline").unwrap_err().reason, RefusalReason::NotFinite);
+    }
+}
