@@ -15,6 +15,7 @@
 pub mod actuator;
 pub mod bus;
 pub mod device;
+pub mod fit;
 pub mod model;
 pub mod params;
 pub mod pty;
