@@ -3,13 +3,12 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use dynamixel::Model;
 use npid::config::Config;
-use plant::JointParams;
 use std::time::Duration;
 
 fn bench(c: &mut Criterion) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/headline.toml");
     let cfg = Config::load(std::path::Path::new(path)).unwrap();
-    let plant = JointParams::default();
+    let plant = lab::sim::fitted_wrist();
     let run = || lab::sim::simulate(&cfg, plant.clone(), Model::Xm430W350, 6, 1, 300.0, 136.0).unwrap();
     let r = run();
     println!(

@@ -29,7 +29,9 @@ pub struct Args {
     /// Controller config (TOML), e.g. config/headline.toml.
     #[arg(long)]
     config: PathBuf,
-    /// Plant parameters (TOML); default: the XM430-W350 defaults (config/plant/xm430-w350.toml).
+    /// Plant parameters (TOML); default: the NED3 Pro wrist fitted to the published logs
+    /// (config/plant/ned3pro-wrist.toml, built in). The datasheet defaults are
+    /// config/plant/xm430-w350.toml.
     #[arg(long)]
     plant: Option<PathBuf>,
     /// Seed of the plant's measurement noise.
@@ -66,7 +68,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     let cfg = Config::load(&a.config)?;
     let plant_params = match &a.plant {
         Some(p) => JointParams::load(p)?,
-        None => JointParams::default(),
+        None => fitted_wrist(),
     };
     let model = Model::from_name(&a.model).ok_or_else(|| format!("--model {}: unknown (XM430-W350, XM430-W210, XH430-W350, XH430-W210)", a.model))?;
     let duration = a.duration.unwrap_or(cfg.run.duration);
@@ -83,7 +85,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
         "tool": "npid sim",
         "version": env!("CARGO_PKG_VERSION"),
         "config": a.config.display().to_string(),
-        "plant": a.plant.as_ref().map(|p| p.display().to_string()),
+        "plant": a.plant.as_ref().map_or("config/plant/ned3pro-wrist.toml (built in)".to_string(), |p| p.display().to_string()),
         "plant_params": plant_params,
         "model": model.name(),
         "seed": a.seed,
@@ -105,6 +107,12 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     }
     writeln!(out, "wrote {} and {}", csv.display(), summary_path.display())?;
     Ok(())
+}
+
+/// The embedded default plant: the NED3 Pro wrist fitted to the published hardware logs.
+pub fn fitted_wrist() -> JointParams {
+    const TEXT: &str = include_str!("../../../config/plant/ned3pro-wrist.toml");
+    JointParams::from_toml_str(TEXT, "config/plant/ned3pro-wrist.toml (built in)").expect("the shipped plant file is valid")
 }
 
 /// The closed loop in virtual time. Public for the benchmark and the tuner.
