@@ -64,6 +64,8 @@ pub struct Cycle<T> {
     max_consecutive_errors: u32,
     consecutive_errors: u32,
     bus_errors_total: u64,
+    /// What the last failed transaction was (kept without formatting, which allocates).
+    pub last_error: Option<(dynamixel::ErrorKind, Option<dynamixel::ErrorNumber>, u8)>,
 }
 
 impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
@@ -80,6 +82,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
             max_consecutive_errors,
             consecutive_errors: 0,
             bus_errors_total: 0,
+            last_error: None,
         }
     }
 
@@ -114,6 +117,9 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
         }
         // The error itself is not formatted here (that allocates): the caller counts cycles.
         let ok = result.is_ok();
+        if let Err(e) = &result {
+            self.last_error = Some(describe(e));
+        }
         CycleReport {
             bus_ok: ok,
             bus_time: started.elapsed(),
@@ -182,10 +188,23 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
             1 => self.master.write(self.ids[0], addr::GOAL_CURRENT, &self.write_buf[..2]).await.map(|_| ()),
             _ => self.master.sync_write(addr::GOAL_CURRENT, 2, &self.ids[..n], &self.write_buf[..2 * n]).await,
         };
+        if let Err(e) = &r {
+            self.last_error = Some(describe(e));
+        }
         // Restore the read ID list.
         for (k, j) in self.joints.iter().enumerate() {
             self.ids[k] = j.id;
         }
         r
     }
+}
+
+/// Kind, device error number and ID of a bus error, without allocating.
+fn describe(e: &BusError) -> (dynamixel::ErrorKind, Option<dynamixel::ErrorNumber>, u8) {
+    let id = match e {
+        BusError::Timeout { id, .. } | BusError::Device { id, .. } | BusError::ReplyLength { id, .. } | BusError::NotStatus { id, .. } => *id,
+        BusError::UnexpectedId { received, .. } => *received,
+        _ => 0xFF,
+    };
+    (e.kind(), e.device_error(), id)
 }

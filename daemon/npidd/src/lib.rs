@@ -18,3 +18,5 @@ pub mod trip_file;
 pub mod messages;
 pub mod plan;
 pub mod rt_loop;
+pub mod ipc_loop;
+pub mod notify;

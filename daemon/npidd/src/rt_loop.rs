@@ -392,7 +392,8 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                 self.event(EventKind::OverrunBurst, ipc::ALL_JOINTS, 0, tick.skipped as f64, format_args!("{} periods skipped", tick.skipped));
             }
             if consecutive == 1 {
-                self.event(EventKind::BusFault, ipc::ALL_JOINTS, 0, 1.0, format_args!("bus transaction failed"));
+                let (kind, number, id) = self.cycle.last_error.unwrap_or((dynamixel::ErrorKind::Io, None, 0xFF));
+                self.event(EventKind::BusFault, ipc::ALL_JOINTS, 0, 1.0, format_args!("bus transaction failed: {kind:?} {number:?} (ID {id})"));
             }
             if consecutive >= self.bus_lost_cycles {
                 self.event(EventKind::BusFault, ipc::ALL_JOINTS, 0, consecutive as f64, format_args!("bus lost: {consecutive} failed cycles"));
