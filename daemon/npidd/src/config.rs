@@ -31,10 +31,10 @@ pub struct BusSection {
     pub baud: u32,
     /// Return Delay Time written at startup (2 us units).
     #[serde(default)]
-    pub return_delay: u8,
+    pub return_delay: u32,
     /// Bus Watchdog written at startup (20 ms units; 0 disables it).
     #[serde(default = "default_watchdog")]
-    pub bus_watchdog: u8,
+    pub bus_watchdog: u32,
     /// Added to every reply deadline (ms).
     #[serde(default = "default_margin")]
     pub reply_margin_ms: f64,
@@ -46,7 +46,7 @@ pub struct BusSection {
     pub fast_sync_read: bool,
 }
 
-fn default_watchdog() -> u8 {
+fn default_watchdog() -> u32 {
     5
 }
 fn default_margin() -> f64 {
@@ -64,7 +64,7 @@ pub struct LoopSection {
     pub rate_hz: Option<f64>,
     /// SCHED_FIFO priority of the control thread (1..=99).
     #[serde(default = "default_priority")]
-    pub rt_priority: u8,
+    pub rt_priority: u32,
     /// CPU the control thread is pinned to.
     pub cpu: Option<usize>,
     /// Consecutive overruns before the overrun guard trips.
@@ -72,7 +72,7 @@ pub struct LoopSection {
     pub max_consecutive_overruns: u32,
 }
 
-fn default_priority() -> u8 {
+fn default_priority() -> u32 {
     80
 }
 fn default_overruns() -> u32 {
@@ -117,7 +117,7 @@ pub enum SafeState {
 #[serde(deny_unknown_fields)]
 pub struct JointSection {
     pub name: String,
-    pub id: u8,
+    pub id: u32,
     pub model: String,
     /// Controller config, relative to the daemon config's folder.
     pub controller: PathBuf,
@@ -246,7 +246,7 @@ impl DaemonConfig {
             }
             joints.push(Joint {
                 name: j.name.clone(),
-                id: j.id,
+                id: j.id as u8,
                 model,
                 controller_path,
                 controller,

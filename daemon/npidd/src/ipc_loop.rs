@@ -77,15 +77,15 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
                 let t = PersistedTrip {
                     joint,
                     reason: ipc::TripReason::try_from(e.reason).map_or("unknown".into(), |r| r.name().to_string()),
-                    value: e.value,
-                    limit: f64::NAN,
+                    value: e.value.is_finite().then_some(e.value),
+                    limit: None,
                     run_id: e.run_id,
                     at_unix_s: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64()),
                 };
                 if let Err(err) = setup.trip_file.store(&t) {
                     tracing::error!("cannot persist the trip to {:?}: {err}", setup.trip_file.path());
                 }
-                tracing::warn!(reason = %t.reason, value = t.value, "guard trip: {}", e.detail());
+                tracing::warn!(reason = %t.reason, value = e.value, "guard trip: {}", e.detail());
             } else if e.kind() == Ok(EventKind::TripCleared) {
                 if let Err(err) = setup.trip_file.clear() {
                     tracing::error!("cannot remove the trip file {:?}: {err}", setup.trip_file.path());

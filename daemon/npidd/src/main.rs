@@ -124,9 +124,9 @@ fn main() -> ExitCode {
     }
     let trip_file = TripFile::new(cfg.trip_file.clone());
     let initial_trip = trip_file.load().map(|t| {
-        tracing::warn!("a trip persists from an earlier run ({}, joint `{}`, value {}); clear it to run", t.reason, t.joint, t.value);
+        tracing::warn!("a trip persists from an earlier run ({}, joint `{}`, value {:?}); clear it to run", t.reason, t.joint, t.value);
         let joint = cfg.joints.iter().position(|j| j.name == t.joint).map_or(ipc::ALL_JOINTS, |k| k as u8);
-        ActiveTrip { joint, reason: TripReason::from_name(&t.reason).unwrap_or(TripReason::Supervisor), value: t.value }
+        ActiveTrip { joint, reason: TripReason::from_name(&t.reason).unwrap_or(TripReason::Supervisor), value: t.value.unwrap_or(f64::NAN) }
     });
     install_signals();
 
@@ -197,7 +197,7 @@ fn main() -> ExitCode {
 
     let rt_ports = RtPorts { state_tx, event_tx, reply_tx, setpoint_rx, cmd_rx, garbage_tx, stats: rec, health: Arc::clone(&health) };
     let (startup_tx, startup_rx) = mpsc::channel::<Startup>();
-    let rt_cfg = thread::RtConfig { priority: cfg.loop_.rt_priority, cpus: cfg.loop_.cpu.into_iter().collect(), ..Default::default() };
+    let rt_cfg = thread::RtConfig { priority: cfg.loop_.rt_priority as u8, cpus: cfg.loop_.cpu.into_iter().collect(), ..Default::default() };
     let cfg_rt = cfg.clone();
     let rt = thread::spawn(rt_cfg, move |_applied| rt_main(cfg_rt, rt_ports, initial_trip, run_on_start, startup_tx));
     let rt = match rt {

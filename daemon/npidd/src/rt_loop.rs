@@ -217,7 +217,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                 };
                 sequence::precentre(&mut self.cycle.master, id, &p, &mut Sleep).await.map_err(|e| format!("joint {}: pre-centring: {e}", self.cfg.joints[k].name))?;
             }
-            let cm = CurrentMode { return_delay: self.cfg.bus.return_delay, bus_watchdog: self.cfg.bus.bus_watchdog };
+            let cm = CurrentMode { return_delay: self.cfg.bus.return_delay as u8, bus_watchdog: self.cfg.bus.bus_watchdog as u8 };
             sequence::enter_current_mode(&mut self.cycle.master, id, cm).await.map_err(|e| format!("joint {}: current mode: {e}", self.cfg.joints[k].name))?;
         }
         Ok(())

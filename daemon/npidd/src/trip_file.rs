@@ -9,8 +9,8 @@ use serde::{Deserialize, Serialize};
 pub struct PersistedTrip {
     pub joint: String,
     pub reason: String,
-    pub value: f64,
-    pub limit: f64,
+    pub value: Option<f64>,
+    pub limit: Option<f64>,
     pub run_id: u64,
     /// Seconds since the Unix epoch.
     pub at_unix_s: f64,
@@ -37,8 +37,8 @@ impl TripFile {
         Some(serde_json::from_str(&text).unwrap_or(PersistedTrip {
             joint: String::new(),
             reason: format!("unreadable trip file {}: {}", p.display(), text.chars().take(60).collect::<String>()),
-            value: f64::NAN,
-            limit: f64::NAN,
+            value: None,
+            limit: None,
             run_id: 0,
             at_unix_s: 0.0,
         }))
@@ -74,7 +74,7 @@ mod tests {
         let p = std::env::temp_dir().join(format!("npidd-trip-test-{}.json", std::process::id()));
         let f = TripFile::new(Some(p.clone()));
         assert!(f.load().is_none());
-        let t = PersistedTrip { joint: "wrist".into(), reason: "PositionGuard".into(), value: 35.3, limit: 35.0, run_id: 2, at_unix_s: 1.0 };
+        let t = PersistedTrip { joint: "wrist".into(), reason: "PositionGuard".into(), value: Some(35.3), limit: Some(35.0), run_id: 2, at_unix_s: 1.0 };
         f.store(&t).unwrap();
         assert_eq!(f.load(), Some(t));
         std::fs::write(&p, "garbage").unwrap();

@@ -1,0 +1,239 @@
+//! Helpers of the cross-process tests: locate the built binaries, start dxl-sim and npidd on a
+//! private link, IPC prefix and trip file, talk to dxl-sim's control socket and to the daemon's
+//! control service.
+//!
+//! The binaries come from the workspace build (`ops/test` builds every target first); a test
+//! fails with a clear message when one is missing.
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use ipc::{Client, ControlRequest, ControlResponse, Services};
+
+/// target/<profile>/ of this build.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test> -> target/<profile>
+    exe.parent().and_then(Path::parent).expect("target dir").to_path_buf()
+}
+
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(p.exists(), "{} is not built: run `cargo build --workspace --all-targets` (ops/test does)", p.display());
+    p
+}
+
+pub fn repo(rel: &str) -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join(rel)
+}
+
+/// A private folder, removed on drop.
+pub struct Scratch(pub PathBuf);
+
+impl Scratch {
+    pub fn new(name: &str) -> Scratch {
+        let d = std::env::temp_dir().join(format!("npid-sys-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        Scratch(d)
+    }
+    pub fn path(&self, rel: &str) -> PathBuf {
+        self.0.join(rel)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A child process killed on drop.
+pub struct Proc(pub Child);
+
+impl Proc {
+    pub fn signal(&self, sig: nix::sys::signal::Signal) {
+        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.0.id() as i32), sig);
+    }
+    /// Waits for the exit at most `timeout`.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Ok(Some(s)) = self.0.try_wait() {
+                return Some(s);
+            }
+            if Instant::now() > end {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+pub struct DxlSim {
+    pub proc: Proc,
+    pub link: PathBuf,
+}
+
+impl DxlSim {
+    pub fn start(scratch: &Scratch, extra: &[&str]) -> DxlSim {
+        let link = scratch.path("ttyDXL");
+        let mut child = Command::new(bin("dxl-sim"))
+            .arg("--link")
+            .arg(&link)
+            .arg("--config")
+            .arg(repo("config/sim/wrist.toml"))
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        assert!(line.starts_with("link="), "dxl-sim: {line}");
+        DxlSim { proc: Proc(child), link }
+    }
+
+    pub fn ctl(&self, cmd: &str) -> String {
+        let mut s = UnixStream::connect(format!("{}.ctl", self.link.display())).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        writeln!(s, "{cmd}").unwrap();
+        let mut line = String::new();
+        BufReader::new(s).read_line(&mut line).unwrap();
+        line.trim().to_string()
+    }
+
+    /// Torque Enable and Goal Current of device `id`, read without the bus.
+    pub fn torque_and_goal(&self, id: u8) -> (u8, i16) {
+        let t = self.ctl(&format!("get {id} 64 1"));
+        let g = self.ctl(&format!("get {id} 102 2"));
+        let hex = |s: &str| -> Vec<u8> {
+            let h = s.strip_prefix("ok ").unwrap_or_else(|| panic!("{s}"));
+            (0..h.len()).step_by(2).map(|i| u8::from_str_radix(&h[i..i + 2], 16).unwrap()).collect()
+        };
+        let g = hex(&g);
+        (hex(&t)[0], i16::from_le_bytes([g[0], g[1]]))
+    }
+}
+
+/// Writes a daemon config for the test: the given controller config (absolute path), the
+/// test's link, prefix and trip file, plus extra TOML appended to the joint table.
+pub fn daemon_config(scratch: &Scratch, link: &Path, controller: &str, joint_extra: &str) -> PathBuf {
+    let text = format!(
+        r#"[bus]
+port = "{link}"
+baud = 1000000
+return_delay = 0
+bus_watchdog = 5
+reply_margin_ms = 40.0
+max_consecutive_errors = 5
+
+[loop]
+rt_priority = 80
+max_consecutive_overruns = 50
+
+[state]
+trip_file = "{trip}"
+
+[[joint]]
+name = "wrist"
+id = 6
+model = "XM430-W350"
+controller = "{controller}"
+{joint_extra}
+"#,
+        link = link.display(),
+        trip = scratch.path("trip.json").display(),
+        controller = repo(controller).display(),
+    );
+    let p = scratch.path("npidd.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+pub fn start_npidd(config: &Path, prefix: &str, run_on_start: bool) -> Proc {
+    let mut cmd = Command::new(bin("npidd"));
+    cmd.arg("--config").arg(config).args(["--ipc-prefix", prefix]);
+    if run_on_start {
+        cmd.arg("--run-on-start");
+    }
+    Proc(cmd.stdout(Stdio::null()).stderr(Stdio::inherit()).spawn().unwrap())
+}
+
+/// A unique prefix per test, so tests run side by side.
+pub fn prefix(name: &str) -> String {
+    format!("sys-{name}-{}", std::process::id())
+}
+
+/// An IPC client of the daemon under `prefix`, waiting up to `timeout` for its services.
+pub struct Ipc {
+    pub client: Client,
+}
+
+impl Ipc {
+    pub fn connect(prefix: &str, timeout: Duration) -> Ipc {
+        let services = Services::new(prefix).unwrap();
+        let node = ipc::node::<ipc::Ipc>(&format!("test-{prefix}")).unwrap();
+        let client = Client::new(&services, node);
+        let end = Instant::now() + timeout;
+        while client.state_subscriber("wrist").is_err() {
+            assert!(Instant::now() < end, "the daemon's services under {prefix} did not appear");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Ipc { client }
+    }
+
+    pub fn request(&self, req: ControlRequest) -> ControlResponse {
+        let ctl = self.client.control_client().unwrap();
+        self.client.request(&ctl, req, Duration::from_secs(30)).unwrap()
+    }
+
+    /// Collects state samples until `n` arrived or `timeout`.
+    pub fn states(&self, sub: &ipc::StateSubscriber, n: usize, timeout: Duration) -> Vec<ipc::State> {
+        let end = Instant::now() + timeout;
+        let mut v = Vec::new();
+        while v.len() < n && Instant::now() < end {
+            while let Ok(Some(s)) = sub.receive() {
+                v.push(*s.payload());
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        v
+    }
+
+    /// Waits for an event of `kind`.
+    pub fn wait_event(&self, sub: &ipc::EventSubscriber, kind: ipc::EventKind, timeout: Duration) -> Option<ipc::Event> {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            while let Ok(Some(e)) = sub.receive() {
+                if e.kind() == Ok(kind) {
+                    return Some(*e.payload());
+                }
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+}
+
+/// Waits until `f` holds.
+pub fn eventually(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    f()
+}

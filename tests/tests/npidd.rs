@@ -1,0 +1,197 @@
+//! npidd against dxl-sim on a PTY, each test with its own link, IPC prefix and trip file.
+
+use std::process::Command;
+use std::time::Duration;
+
+use ipc::{ControlKind, ControlRequest, EventKind, ParamKey, RefusalReason, ReferenceSpec, RunState, TripReason};
+use nix::sys::signal::Signal;
+use system_tests::*;
+
+const S: Duration = Duration::from_secs(1);
+
+#[test]
+fn a_run_reaches_running_streams_in_order_and_tracks_then_sigterm_leaves_it_safe() {
+    let scratch = Scratch::new("run");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let p = prefix("run");
+    let mut daemon = start_npidd(&cfg, &p, true);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let sub = ipc.client.state_subscriber("wrist").unwrap();
+    // Pre-centring takes a few seconds; then 8 s of run at 24 Hz.
+    let mut running = Vec::new();
+    let got = eventually(40 * S, || {
+        for s in ipc.states(&sub, 24, S) {
+            if s.run_state == RunState::Running as u8 {
+                running.push(s);
+            }
+        }
+        running.len() >= 190
+    });
+    assert!(got, "only {} running samples", running.len());
+    // In order, no gaps.
+    for w in running.windows(2) {
+        assert_eq!(w[1].seq, w[0].seq + 1, "gap in the state stream");
+        assert!(w[1].t_mono_ns > w[0].t_mono_ns);
+    }
+    // Rate: about 24 Hz on average (generous: this is a shared VM).
+    let span = (running.last().unwrap().t_mono_ns - running[0].t_mono_ns) as f64 * 1e-9;
+    let rate = (running.len() - 1) as f64 / span;
+    assert!((15.0..=30.0).contains(&rate), "rate {rate:.1} Hz");
+    // Tracking: after the first second the error stays within a few degrees.
+    let worst = running.iter().filter(|s| s.t_run_s > 1.0).map(|s| s.e_rad.abs().to_degrees()).fold(0.0, f64::max);
+    assert!(worst < 5.0, "max |e| {worst:.2} deg");
+    assert!(running.iter().all(|s| s.run_id == running[0].run_id && s.run_id > 0));
+    assert_eq!(sim.torque_and_goal(6).0, 1, "torque must be on while running");
+
+    daemon.signal(Signal::SIGTERM);
+    let status = daemon.wait_timeout(10 * S).expect("npidd did not exit on SIGTERM");
+    assert_eq!(status.code(), Some(0), "{status}");
+    assert_eq!(sim.torque_and_goal(6), (0, 0), "SIGTERM must leave torque off and goal 0");
+}
+
+#[test]
+fn stop_command_leaves_torque_off_and_goal_zero() {
+    let scratch = Scratch::new("stop");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let p = prefix("stop");
+    let _daemon = start_npidd(&cfg, &p, false);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let events = ipc.client.events_subscriber().unwrap();
+    // Idle: Stop is refused with a reason.
+    let r = ipc.request(ControlRequest::new(ControlKind::Stop, 7));
+    assert_eq!((r.ok, r.refusal()), (0, Ok(RefusalReason::NotRunning)));
+    assert_eq!(r.request_id, 7);
+    let mut spec = ReferenceSpec::default();
+    spec.duration_s = 60.0;
+    let r = ipc.request(ControlRequest::start_run(8, spec));
+    assert_eq!(r.ok, 1, "start refused: {}", r.detail());
+    assert_eq!(r.run_state(), Ok(RunState::Running));
+    assert!(ipc.wait_event(&events, EventKind::RunStarted, 5 * S).is_some());
+    std::thread::sleep(2 * S);
+    assert_eq!(sim.torque_and_goal(6).0, 1);
+    let r = ipc.request(ControlRequest::new(ControlKind::Stop, 9));
+    assert_eq!(r.ok, 1, "{}", r.detail());
+    assert_eq!(r.run_state(), Ok(RunState::Stopped));
+    assert!(ipc.wait_event(&events, EventKind::RunEnded, 5 * S).is_some());
+    assert_eq!(sim.torque_and_goal(6), (0, 0));
+    // Status answers.
+    let r = ipc.request(ControlRequest::new(ControlKind::Status, 10));
+    assert_eq!((r.ok, r.run_state()), (1, Ok(RunState::Stopped)));
+}
+
+#[test]
+fn a_guard_trip_makes_it_safe_publishes_the_reason_persists_and_refuses_runs_until_cleared() {
+    let scratch = Scratch::new("trip");
+    let sim = DxlSim::start(&scratch, &[]);
+    // A tiny position guard: the sine leaves it within seconds.
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "[joint.overrides]\nguard = { q_abs_guard_deg = 1.5 }\nreference = { amplitude_deg = 1.0 }\n");
+    let p = prefix("trip");
+    let mut daemon = start_npidd(&cfg, &p, false);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let events = ipc.client.events_subscriber().unwrap();
+    // A run whose reference leaves the envelope is refused up front.
+    let mut spec = ReferenceSpec::default();
+    spec.amplitude_deg = 5.0;
+    let r = ipc.request(ControlRequest::start_run(1, spec));
+    assert_eq!((r.ok, r.refusal()), (0, Ok(RefusalReason::OutOfEnvelope)), "{}", r.detail());
+    // Push the joint out with a big gain instead.
+    let mut req = ControlRequest::start_run(2, ReferenceSpec::default());
+    req.push_param(ParamKey::KDelta, 3.0).unwrap();
+    req.push_param(ParamKey::GammaLink, 6.0).unwrap();
+    let r = ipc.request(req);
+    assert_eq!(r.ok, 1, "{}", r.detail());
+    let trip = ipc.wait_event(&events, EventKind::GuardTrip, 60 * S);
+    let trip = trip.expect("no guard trip");
+    assert_eq!(TripReason::try_from(trip.reason), Ok(TripReason::PositionGuard), "{}", trip.detail());
+    assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)), "tripped but not safe");
+    // Refused until cleared; the trip is persisted.
+    let r = ipc.request(ControlRequest::start_run(3, ReferenceSpec::default()));
+    assert_eq!((r.ok, r.refusal()), (0, Ok(RefusalReason::Tripped)));
+    assert!(eventually(5 * S, || scratch.path("trip.json").exists()), "trip not persisted");
+    // The trip survives a restart.
+    daemon.signal(Signal::SIGTERM);
+    assert_eq!(daemon.wait_timeout(10 * S).and_then(|s| s.code()), Some(0));
+    let _daemon = start_npidd(&cfg, &p, false);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let r = ipc.request(ControlRequest::new(ControlKind::Status, 4));
+    assert_eq!(r.run_state(), Ok(RunState::Tripped));
+    let r = ipc.request(ControlRequest::new(ControlKind::ClearTrip, 5));
+    assert_eq!(r.ok, 1, "{}", r.detail());
+    assert_eq!(r.run_state(), Ok(RunState::Idle));
+    assert!(eventually(5 * S, || !scratch.path("trip.json").exists()), "clear did not remove the trip file");
+}
+
+#[test]
+fn a_silent_bus_trips() {
+    let scratch = Scratch::new("silent");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let p = prefix("silent");
+    let _daemon = start_npidd(&cfg, &p, false);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let events = ipc.client.events_subscriber().unwrap();
+    let r = ipc.request(ControlRequest::start_run(1, ReferenceSpec::default()));
+    assert_eq!(r.ok, 1, "{}", r.detail());
+    std::thread::sleep(S);
+    assert_eq!(sim.ctl("fault 6 silent on"), "ok");
+    let trip = ipc.wait_event(&events, EventKind::GuardTrip, 20 * S).expect("no trip on a silent bus");
+    assert_eq!(TripReason::try_from(trip.reason), Ok(TripReason::BusErrors), "{}", trip.detail());
+    // The device's own watchdog stopped the motor meanwhile.
+    let state = sim.ctl("state 6");
+    assert!(state.contains("output=0"), "{state}");
+}
+
+#[test]
+fn nan_and_out_of_range_commands_are_refused_with_a_reason() {
+    let scratch = Scratch::new("refuse");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let p = prefix("refuse");
+    let _daemon = start_npidd(&cfg, &p, false);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let mut req = ControlRequest::new(ControlKind::SetParams, 1);
+    req.push_param(ParamKey::MaxControl, f64::NAN).unwrap();
+    let r = ipc.request(req);
+    assert_eq!((r.ok, r.refusal()), (0, Ok(RefusalReason::NotFinite)));
+    assert!(r.detail().contains("max_control"), "{}", r.detail());
+    let mut req = ControlRequest::new(ControlKind::SetParams, 2);
+    req.push_param(ParamKey::MaxControl, -3.0).unwrap();
+    let r = ipc.request(req);
+    assert_eq!((r.ok, r.refusal()), (0, Ok(RefusalReason::OutOfEnvelope)));
+    assert!(r.detail().contains("max_control"), "{}", r.detail());
+    let mut spec = ReferenceSpec::default();
+    spec.frequency_hz = f64::INFINITY;
+    let r = ipc.request(ControlRequest::start_run(3, spec));
+    assert_eq!((r.ok, r.refusal()), (0, Ok(RefusalReason::NotFinite)));
+    let mut req = ControlRequest::new(ControlKind::SetParams, 4);
+    req.push_param(ParamKey::MaxControl, 0.05).unwrap();
+    let r = ipc.request(req);
+    assert_eq!(r.ok, 1, "{}", r.detail());
+    // Nothing moved.
+    assert_eq!(sim.torque_and_goal(6).0, 0);
+}
+
+#[test]
+fn a_bad_config_exits_2_naming_the_key() {
+    let scratch = Scratch::new("badcfg");
+    let cfg = scratch.path("bad.toml");
+    std::fs::write(&cfg, "[bus]\nport = \"/dev/null\"\nbaud = 1000000\nbus_watchdog = 500\n[[joint]]\nname = \"w\"\nid = 6\nmodel = \"XM430-W350\"\ncontroller = \"x.toml\"\n").unwrap();
+    let out = Command::new(bin("npidd")).arg("--config").arg(&cfg).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bus.bus_watchdog"), "{err}");
+    let out = Command::new(bin("npidd")).arg("--config").arg(scratch.path("missing.toml")).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn a_missing_device_exits_3() {
+    let scratch = Scratch::new("nodev");
+    let sim = DxlSim::start(&scratch, &["--fault", "6 silent on"]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let mut daemon = start_npidd(&cfg, &prefix("nodev"), false);
+    let status = daemon.wait_timeout(20 * S).expect("npidd kept running without its device");
+    assert_eq!(status.code(), Some(3));
+}
