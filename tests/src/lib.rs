@@ -186,7 +186,8 @@ impl Ipc {
         let node = ipc::node::<ipc::Ipc>(&format!("test-{prefix}")).unwrap();
         let client = Client::new(&services, node);
         let end = Instant::now() + timeout;
-        while client.state_subscriber("wrist").is_err() {
+        // The heartbeat service is opened last by the daemon: when it exists, all do.
+        while client.state_subscriber("wrist").is_err() || client.heartbeat_listener().is_err() {
             assert!(Instant::now() < end, "the daemon's services under {prefix} did not appear");
             std::thread::sleep(Duration::from_millis(50));
         }

@@ -195,3 +195,41 @@ fn a_missing_device_exits_3() {
     let status = daemon.wait_timeout(20 * S).expect("npidd kept running without its device");
     assert_eq!(status.code(), Some(3));
 }
+
+#[test]
+fn external_setpoints_are_followed_inside_the_envelope_and_refused_outside() {
+    let scratch = Scratch::new("setpoint");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let p = prefix("setpoint");
+    let _daemon = start_npidd(&cfg, &p, false);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let events = ipc.client.events_subscriber().unwrap();
+    let sub = ipc.client.state_subscriber("wrist").unwrap();
+    let mut spec = ReferenceSpec::default();
+    spec.shape = ipc::ReferenceShape::External as u8;
+    spec.duration_s = 60.0;
+    let r = ipc.request(ControlRequest::start_run(1, spec));
+    assert_eq!(r.ok, 1, "{}", r.detail());
+    let first = ipc.states(&sub, 5, 5 * S);
+    let centre = first.iter().find(|s| s.run_state == RunState::Running as u8).expect("running").q_ref_rad;
+    let publisher = ipc.client.setpoint_publisher("wrist").unwrap();
+    let target = centre + 3f64.to_radians();
+    for seq in 0..72 {
+        publisher.send_copy(ipc::Setpoint { seq, q_ref_rad: target, qd_ref_rad_s: 0.0 }).unwrap();
+        std::thread::sleep(Duration::from_millis(40));
+    }
+    let late = ipc.states(&sub, 24, 3 * S);
+    let last = late.last().expect("states");
+    assert!((last.q_ref_rad - target).abs() < 1e-9, "setpoint not applied: q_ref {} target {target}", last.q_ref_rad);
+    assert!((last.q_rad - target).abs() < 2f64.to_radians(), "the joint did not follow: q {} target {target}", last.q_rad);
+    // Outside the 35 deg guard: refused with an event, the reference stays.
+    publisher.send_copy(ipc::Setpoint { seq: 100, q_ref_rad: centre + 50f64.to_radians(), qd_ref_rad_s: 0.0 }).unwrap();
+    let e = ipc.wait_event(&events, EventKind::SetpointRefused, 5 * S).expect("no refusal event");
+    assert!(e.detail().contains("beyond the guard"), "{}", e.detail());
+    publisher.send_copy(ipc::Setpoint { seq: 101, q_ref_rad: f64::NAN, qd_ref_rad_s: 0.0 }).unwrap();
+    let e = ipc.wait_event(&events, EventKind::SetpointRefused, 5 * S).expect("no refusal event for NaN");
+    assert!(e.detail().contains("not finite"), "{}", e.detail());
+    let now = ipc.states(&sub, 5, 2 * S);
+    assert!((now.last().unwrap().q_ref_rad - target).abs() < 1e-9, "a refused setpoint changed the reference");
+}

@@ -13,7 +13,9 @@ fn every_shipped_config_loads() {
     for dir in ["config", "config/trials"] {
         for entry in std::fs::read_dir(common::repo().join(dir)).unwrap() {
             let p = entry.unwrap().path();
-            if p.extension().is_some_and(|e| e == "toml") {
+            // Daemon configs (npidd-*.toml) are checked by the daemon's own tests.
+            let daemon = p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("npidd-"));
+            if p.extension().is_some_and(|e| e == "toml") && !daemon {
                 let cfg = Config::load(&p).unwrap_or_else(|e| panic!("{e}"));
                 let _ = cfg.to_params();
                 n += 1;
