@@ -61,15 +61,23 @@ pub struct JointOutcome {
     pub result: Result<(), String>,
 }
 
-/// Locks the port, opens it, runs `make_safe` on every `(name, id)` (each attempted up to
-/// `attempts` times), then clears exclusivity and releases the port and the lock, so that a
-/// restarted daemon can take it.
+/// Probes the port lock (LOCK_EX|LOCK_NB), then opens the port with `serial::open`, which takes
+/// the same exclusive flock and TIOCEXCL itself (as npidd does): a daemon that grabbed the port
+/// between the probe and the open makes the open fail, reported as `Locked`. Runs `make_safe` on
+/// every `(name, id)` (each attempted up to `attempts` times), then clears exclusivity and closes
+/// the port (releasing the lock), so that a restarted daemon can take it.
 pub fn make_bus_safe(port: &Path, baud: u32, margin: Duration, joints: &[(String, u8)], attempts: u32) -> Result<Vec<JointOutcome>, TakeoverError> {
-    let _lock = try_lock(port)?;
+    drop(try_lock(port)?);
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(|e| TakeoverError::Open(format!("tokio runtime: {e}")))?;
     rt.block_on(async {
         let path = port.to_str().ok_or_else(|| TakeoverError::Open(format!("{}: not UTF-8", port.display())))?;
-        let stream = serial::open(path, baud).map_err(|e| TakeoverError::Open(format!("open {path} at {baud} Bd: {e}")))?;
+        let stream = serial::open(path, baud).map_err(|e| {
+            if e.to_string().contains("lock") {
+                TakeoverError::Locked
+            } else {
+                TakeoverError::Open(format!("open {path} at {baud} Bd: {e}"))
+            }
+        })?;
         let mut m = Master::new(stream, baud);
         m.set_margin(margin);
         let mut out = Vec::new();

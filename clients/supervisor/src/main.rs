@@ -185,7 +185,9 @@ fn settings(cli: &Cli) -> Result<Settings, String> {
     }
     let t = &mut s.thresholds;
     if let Some(r) = cli.rate_hz {
-        t.period_s = 1.0 / check_range("rate_hz", r, 0.1, 10_000.0).map_err(|e| e.to_string())?;
+        // Every rate-derived default follows the new rate; explicit options below still win.
+        let r = check_range("rate_hz", r, 0.1, 10_000.0).map_err(|e| e.to_string())?;
+        *t = Thresholds::defaults(r, t.overrun_count);
     }
     let e = |e: SettingsError| e.to_string();
     if let Some(v) = cli.stale_periods {

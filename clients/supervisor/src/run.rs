@@ -355,7 +355,15 @@ impl Supervisor {
             b.limit,
             b.run_id,
             b.run_state.map(|s| s.name()).unwrap_or("?"),
-            if act { "stop" } else if running { "none(stop already sent)" } else { "none(not running)" },
+            if act {
+                "stop"
+            } else if self.live.status != Status::Alive {
+                "none(daemon not alive)"
+            } else if running {
+                "none(stop already sent)"
+            } else {
+                "none(not running)"
+            },
             b.detail
         ));
         if self.opts.publish_events {

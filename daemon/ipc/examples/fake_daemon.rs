@@ -3,17 +3,24 @@
 //! (DaemonStarted, RunStarted, and RunEnded at exit), 1 Hz timing, heartbeats, and answers every
 //! control request with an `ok` Status.
 //!
-//! `fake_daemon --prefix P [--joint NAME]... [--rate HZ] [--duration S]`
+//! `fake_daemon --prefix P [--joint NAME]... [--rate HZ] [--duration S] [--stall-after S]
+//! [--breach-after S]`
 //! Prints `ready prefix=P joints=a,b` on stdout once every service exists; exits 0 on SIGTERM,
 //! SIGINT or after `--duration`.
+//!
+//! For supervisor tests: `--stall-after S` stops publishing state and heartbeats after S seconds
+//! (the process stays alive and keeps answering control requests); `--breach-after S` publishes
+//! q 60 deg from the 140 deg centre after S seconds while running. A Stop request is logged as
+//! `control Stop request_id=N` on stdout, answered ok, and moves the run to Stopped.
 
+use std::io::Write;
 use std::time::{Duration, Instant};
 
 use ::ipc::iceoryx2::prelude::{NodeBuilder, NodeName, SignalHandlingMode};
 use ::ipc::*;
 
 fn usage() -> ! {
-    eprintln!("usage: fake_daemon --prefix P [--joint NAME]... [--rate HZ] [--duration S]");
+    eprintln!("usage: fake_daemon --prefix P [--joint NAME]... [--rate HZ] [--duration S] [--stall-after S] [--breach-after S]");
     std::process::exit(2)
 }
 
@@ -22,6 +29,8 @@ fn main() {
     let mut joints: Vec<String> = Vec::new();
     let mut rate = 100.0f64;
     let mut duration = f64::INFINITY;
+    let mut stall_after = f64::INFINITY;
+    let mut breach_after = f64::INFINITY;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut val = || args.next().unwrap_or_else(|| usage());
@@ -30,6 +39,8 @@ fn main() {
             "--joint" => joints.push(val()),
             "--rate" => rate = val().parse().unwrap_or_else(|_| usage()),
             "--duration" => duration = val().parse().unwrap_or_else(|_| usage()),
+            "--stall-after" => stall_after = val().parse().unwrap_or_else(|_| usage()),
+            "--breach-after" => breach_after = val().parse().unwrap_or_else(|_| usage()),
             _ => usage(),
         }
     }
@@ -76,7 +87,6 @@ fn main() {
     send_event(&d, &mut event_seq, ev);
 
     println!("ready prefix={} joints={}", prefix, joints.join(","));
-    use std::io::Write;
     let _ = std::io::stdout().flush();
 
     let period = Duration::from_secs_f64(1.0 / rate);
@@ -86,16 +96,21 @@ fn main() {
     let mut last_timing = Instant::now();
     let mut timing_seq = 0u64;
     let center = 140f64.to_radians();
+    let mut run_state = RunState::Running;
     loop {
         let now = Instant::now();
         let t = now.duration_since(t0).as_secs_f64();
         if t >= duration {
             break;
         }
+        let stalled = t >= stall_after;
         for (i, j) in d.joints.iter().enumerate() {
+            if stalled {
+                break;
+            }
             seq[i] += 1;
             let q_ref = center + 10f64.to_radians() * (std::f64::consts::TAU * 0.5 * t).sin();
-            let q = q_ref - 0.001;
+            let q = if t >= breach_after && run_state == RunState::Running { center + 60f64.to_radians() } else { q_ref - 0.001 };
             let s = State {
                 seq: seq[i],
                 run_id,
@@ -133,7 +148,7 @@ fn main() {
                 goal_current_register: 2,
                 present_current_raw: 2,
                 saturated: 0,
-                run_state: RunState::Running as u8,
+                run_state: run_state as u8,
                 trip_reason: TripReason::None as u8,
                 alert: 0,
             };
@@ -142,10 +157,15 @@ fn main() {
             }
         }
         while let Ok(Some(req)) = d.control.receive() {
-            let r = ControlResponse::accepted(req.payload().request_id, RunState::Running, run_id);
+            if req.payload().kind() == Ok(ControlKind::Stop) {
+                println!("control Stop request_id={}", req.payload().request_id);
+                let _ = std::io::stdout().flush();
+                run_state = RunState::Stopped;
+            }
+            let r = ControlResponse::accepted(req.payload().request_id, run_state, run_id);
             let _ = req.send_copy(r);
         }
-        if last_beat.elapsed() >= qos::HEARTBEAT_PERIOD {
+        if !stalled && last_beat.elapsed() >= qos::HEARTBEAT_PERIOD {
             let _ = d.beat();
             let _ = d.update_connections();
             last_beat = Instant::now();
