@@ -48,7 +48,7 @@ const COMMAND_TIMEOUT: Duration = Duration::from_secs(30);
 /// Opens the services; the error text says why (e.g. another daemon on the prefix).
 pub fn open(setup: &IpcSetup) -> Result<ipc::Daemon, String> {
     let services = Services::new(&setup.prefix).map_err(|e| format!("ipc prefix `{}`: {e}", setup.prefix))?;
-    let node = ipc::node::<ipc::Ipc>(&format!("npidd-{}", setup.prefix)).map_err(|e| format!("iceoryx2 node: {e}"))?;
+    let node = ipc::node::<ipc::Ipc>("npidd").map_err(|e| format!("iceoryx2 node: {e}"))?;
     let names: Vec<&str> = setup.joints.iter().map(String::as_str).collect();
     ipc::Daemon::open(&services, node, &names).map_err(|e| format!("iceoryx2 services under `{}`: {e}", setup.prefix))
 }
