@@ -233,3 +233,23 @@ fn external_setpoints_are_followed_inside_the_envelope_and_refused_outside() {
     let now = ipc.states(&sub, 5, 2 * S);
     assert!((now.last().unwrap().q_ref_rad - target).abs() < 1e-9, "a refused setpoint changed the reference");
 }
+
+#[test]
+fn kill_9_of_npidd_the_servo_watchdog_stops_the_joint() {
+    let scratch = Scratch::new("kill9");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let p = prefix("kill9");
+    let daemon = start_npidd(&cfg, &p, true);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let sub = ipc.client.state_subscriber("wrist").unwrap();
+    assert!(eventually(40 * S, || ipc.states(&sub, 1, S).iter().any(|s| s.run_state == RunState::Running as u8)));
+    assert!(sim.ctl("state 6").contains("output=1"));
+    daemon.signal(Signal::SIGKILL);
+    // Nobody makes it safe: the servo's own Bus Watchdog (100 ms) must stop the motor.
+    assert!(eventually(3 * S, || sim.ctl("state 6").contains("watchdog_expired=1")), "{}", sim.ctl("state 6"));
+    assert!(sim.ctl("state 6").contains("output=0"));
+    // A new daemon recovers the expired watchdog (written 0 first) and runs again.
+    let _again = start_npidd(&cfg, &p, true);
+    assert!(eventually(40 * S, || sim.ctl("state 6").contains("output=1") && sim.ctl("state 6").contains("watchdog_expired=0")), "{}", sim.ctl("state 6"));
+}
