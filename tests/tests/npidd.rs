@@ -253,3 +253,19 @@ fn kill_9_of_npidd_the_servo_watchdog_stops_the_joint() {
     let _again = start_npidd(&cfg, &p, true);
     assert!(eventually(40 * S, || sim.ctl("state 6").contains("output=1") && sim.ctl("state 6").contains("watchdog_expired=0")), "{}", sim.ctl("state 6"));
 }
+
+#[test]
+fn the_health_slot_trips_on_temperature() {
+    let scratch = Scratch::new("health");
+    let sim = DxlSim::start(&scratch, &[]);
+    // dxl-sim reports 35 C; a 30 C limit must trip within the once-a-second health slot.
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "temperature_max_c = 30.0\n");
+    let p = prefix("health");
+    let _daemon = start_npidd(&cfg, &p, true);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let events = ipc.client.events_subscriber().unwrap();
+    let trip = ipc.wait_event(&events, EventKind::GuardTrip, 40 * S).expect("no health trip");
+    assert_eq!(TripReason::try_from(trip.reason), Ok(TripReason::TemperatureGuard), "{}", trip.detail());
+    assert_eq!(trip.value, 35.0);
+    assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)));
+}

@@ -129,6 +129,26 @@ pub struct JointSection {
     /// Pre-centre in position mode before each run (the paper does).
     #[serde(default = "yes")]
     pub precentre: bool,
+    /// Health guards, checked about once a second: Present Temperature above this trips.
+    #[serde(default = "default_temperature_max")]
+    pub temperature_max_c: f64,
+    /// Present Input Voltage outside [min, max] trips.
+    #[serde(default = "default_voltage_min")]
+    pub voltage_min_v: f64,
+    #[serde(default = "default_voltage_max")]
+    pub voltage_max_v: f64,
+}
+
+fn default_temperature_max() -> f64 {
+    // The X430's Temperature Limit (31) defaults to 80 C; trip before the servo shuts down.
+    70.0
+}
+fn default_voltage_min() -> f64 {
+    // The X430's Min/Max Voltage Limit defaults (9.5 V, 16.0 V).
+    9.5
+}
+fn default_voltage_max() -> f64 {
+    16.0
 }
 
 fn yes() -> bool {
@@ -165,6 +185,9 @@ pub struct Joint {
     pub controller: ControllerConfig,
     pub safe_state: SafeState,
     pub precentre: bool,
+    pub temperature_max_c: f64,
+    pub voltage_min_v: f64,
+    pub voltage_max_v: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -238,6 +261,15 @@ impl DaemonConfig {
             if f.joint[..k].iter().any(|o| o.id == j.id || o.name == j.name) {
                 return Err(invalid(&key("id"), format!("joint `{}` (ID {}) is configured twice", j.name, j.id)));
             }
+            if !(j.temperature_max_c.is_finite() && (20.0..=100.0).contains(&j.temperature_max_c)) {
+                return Err(range(&key("temperature_max_c"), j.temperature_max_c.to_string(), "[20, 100]"));
+            }
+            if !(j.voltage_min_v.is_finite() && (0.0..=30.0).contains(&j.voltage_min_v)) {
+                return Err(range(&key("voltage_min_v"), j.voltage_min_v.to_string(), "[0, 30]"));
+            }
+            if !(j.voltage_max_v.is_finite() && j.voltage_max_v > j.voltage_min_v && j.voltage_max_v <= 30.0) {
+                return Err(range(&key("voltage_max_v"), j.voltage_max_v.to_string(), "(voltage_min_v, 30]"));
+            }
             let model = Model::from_name(&j.model).ok_or_else(|| invalid(&key("model"), format!("`{}`: one of XM430-W350, XM430-W210, XH430-W350, XH430-W210", j.model)))?;
             let controller_path = dir.join(&j.controller);
             let mut controller = load_with_overrides(&controller_path, &j.overrides, f.loop_.rate_hz)?;
@@ -252,6 +284,9 @@ impl DaemonConfig {
                 controller,
                 safe_state: j.safe_state,
                 precentre: j.precentre,
+                temperature_max_c: j.temperature_max_c,
+                voltage_min_v: j.voltage_min_v,
+                voltage_max_v: j.voltage_max_v,
             });
         }
         let rate_hz = joints[0].controller.run.rate;

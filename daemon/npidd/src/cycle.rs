@@ -25,6 +25,10 @@ pub enum Fault {
     BusErrors { consecutive: u32 },
     /// The device latched a hardware error (Alert).
     DeviceAlert { hardware_error_status: u8 },
+    /// Present Temperature above the limit.
+    Temperature { celsius: f64 },
+    /// Present Input Voltage outside the limits.
+    Voltage { volts: f64 },
     /// A measurement or setpoint was not finite.
     NotFinite,
 }
@@ -42,6 +46,17 @@ pub struct JointSlot {
     /// The register value written this cycle.
     pub goal_register: i16,
     pub fault: Option<Fault>,
+    /// Read in the low-rate health slot.
+    pub health: Health,
+}
+
+/// Temperature, input voltage and Hardware Error Status, read about once a second.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Health {
+    pub temperature_c: f64,
+    pub input_voltage_v: f64,
+    pub hardware_error_status: u8,
+    pub valid: bool,
 }
 
 /// What a cycle did, for the state stream and the timing histograms.
@@ -156,7 +171,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
     pub fn step(&mut self, t: f64) {
         for j in self.joints.iter_mut().filter(|j| j.running && j.fault.is_none()) {
             if j.alert {
-                j.fault = Some(Fault::DeviceAlert { hardware_error_status: 0 });
+                j.fault = Some(Fault::DeviceAlert { hardware_error_status: j.health.hardware_error_status });
                 continue;
             }
             let m = Measurement { t, q: j.present.position_rad(), qd_raw: j.present.velocity_rad_s(), present_current_raw: Some(j.present.current as f64) };
@@ -172,6 +187,27 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
                 Err(_) => j.fault = Some(Fault::NotFinite),
             }
         }
+    }
+
+    /// The health slot: Present Input Voltage and Temperature of every joint in one Sync Read,
+    /// and Hardware Error Status of the joints whose replies carry the Alert flag.
+    pub async fn read_health(&mut self) -> Result<(), BusError> {
+        let n = self.ids.len();
+        let mut buf = [0u8; 3 * 16];
+        let len = 3 * n.min(16);
+        self.master.sync_read(addr::PRESENT_INPUT_VOLTAGE, 3, &self.ids[..n.min(16)], &mut buf[..len]).await?;
+        for (k, j) in self.joints.iter_mut().enumerate().take(16) {
+            j.health.input_voltage_v = u16::from_le_bytes([buf[3 * k], buf[3 * k + 1]]) as f64 * dynamixel::units::VOLTAGE_V_PER_LSB;
+            j.health.temperature_c = buf[3 * k + 2] as f64;
+            j.health.valid = true;
+        }
+        for k in 0..self.joints.len() {
+            if self.joints[k].alert {
+                let id = self.joints[k].id;
+                self.joints[k].health.hardware_error_status = self.master.read_u8(id, addr::HARDWARE_ERROR_STATUS).await?.data;
+            }
+        }
+        Ok(())
     }
 
     /// Writes Goal Current of every running, unfaulted joint (0 for the others that are in

@@ -73,6 +73,8 @@ pub fn trip_reason(f: &Fault) -> (TripReason, f64) {
         ),
         Fault::BusErrors { consecutive } => (TripReason::BusErrors, *consecutive as f64),
         Fault::DeviceAlert { hardware_error_status } => (TripReason::DeviceAlert, *hardware_error_status as f64),
+        Fault::Temperature { celsius } => (TripReason::TemperatureGuard, *celsius),
+        Fault::Voltage { volts } => (TripReason::VoltageGuard, *volts),
         Fault::NotFinite => (TripReason::NotFinite, f64::NAN),
     }
 }
@@ -112,6 +114,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                 sample: Default::default(),
                 goal_register: 0,
                 fault: None,
+                health: Default::default(),
             })
             .collect();
         let n = joints.len();
@@ -374,6 +377,13 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             }
             let write_ok = if running && report.bus_ok { self.cycle.write().await.is_ok() } else { true };
             let consecutive = self.cycle.end_cycle(report.bus_ok && write_ok);
+            // The low-rate health slot, about once a second, after this cycle's write.
+            let slot = (self.cfg.rate_hz.ceil() as u64).max(1);
+            if tick.k % slot == slot / 2 && report.bus_ok {
+                if self.cycle.read_health().await.is_ok() {
+                    self.check_health();
+                }
+            }
             let cycle_ns = MonoTime::now().saturating_sub(tick.woke);
 
             // Trips: a joint's fault, the overrun guard, the run's end.
@@ -426,6 +436,21 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         match r {
             Ok(()) => crate::exit::OK,
             Err(_) => crate::exit::BUS_LOST,
+        }
+    }
+
+    /// Health guards: temperature and input voltage against the joint's limits.
+    fn check_health(&mut self) {
+        for (k, j) in self.cycle.joints.iter_mut().enumerate() {
+            let (h, c) = (j.health, &self.cfg.joints[k]);
+            if !h.valid || !j.running || j.fault.is_some() {
+                continue;
+            }
+            if h.temperature_c > c.temperature_max_c {
+                j.fault = Some(Fault::Temperature { celsius: h.temperature_c });
+            } else if h.input_voltage_v < c.voltage_min_v || h.input_voltage_v > c.voltage_max_v {
+                j.fault = Some(Fault::Voltage { volts: h.input_voltage_v });
+            }
         }
     }
 

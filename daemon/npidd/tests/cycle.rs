@@ -27,6 +27,7 @@ fn setup(ids: &[u8]) -> (VirtualBus<Joint>, Cycle<VirtualPort<Joint>>) {
             sample: Default::default(),
             goal_register: 0,
             fault: None,
+            health: Default::default(),
         })
         .collect();
     (vb, Cycle::new(m, joints, true, 3))
