@@ -1,5 +1,6 @@
-//! Run outputs shared by `npid sim` (and later the demo): the samples CSV, a superset of the
-//! companion logs' columns, and the metrics table.
+//! Run outputs of `npid sim` (and later the demo): the samples CSV, a superset of the
+//! companion logs' columns (written by the `runlog` crate shared with `npid-logger`), and the
+//! metrics table.
 
 use std::error::Error;
 use std::io::{BufWriter, Write};
@@ -8,44 +9,29 @@ use std::path::Path;
 use dynamixel::units::PresentBlock;
 use npid::config::Config;
 use npid::metrics::{MetricsContext, RunMetrics};
-use npid::replay::COLUMNS;
 use npid::Sample;
+use runlog::{Registers, SampleCsv};
 
 pub fn metrics_context(cfg: &Config) -> MetricsContext {
     cfg.metrics_context()
 }
 
-/// Writes `samples.csv`: `t`, `q_meas_rad`, the companion's internal columns (same names and
-/// units), `present_current_raw`, then our additions (register values, the rounded goal, the
-/// saturation flag).
+/// Writes `samples.csv` with the shared writer ([`runlog::SampleCsv`], also used by
+/// `npid-logger`): `t`, `q_meas_rad`, the companion's internal columns (same names and units),
+/// `present_current_raw`, then our additions (register values, the rounded goal, the saturation
+/// and trip flags). NPID-only columns are left out for PID laws.
 pub fn write_samples(path: &Path, cfg: &Config, samples: &[Sample], registers: &[PresentBlock], goals: &[i16]) -> Result<(), Box<dyn Error>> {
-    let params = cfg.to_params();
     let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut w = BufWriter::new(file);
-    let npid_law = matches!(params.law, npid::Law::Npid(_));
-    let cols: Vec<_> = COLUMNS.iter().filter(|(_, npid_only, _)| npid_law || !npid_only).collect();
-    write!(w, "t,q_meas_rad")?;
-    for (name, _, _) in &cols {
-        write!(w, ",{name}")?;
-    }
-    writeln!(w, ",present_current_raw,present_position_raw,present_velocity_raw,qd_raw_rad_s,goal_current_register,saturated,tripped")?;
+    let mut w = SampleCsv::new(BufWriter::new(file), cfg.to_params(), false, &[])?;
     for (k, s) in samples.iter().enumerate() {
-        write!(w, "{:.6},{:.10}", s.t, s.q)?;
-        for (_, _, get) in &cols {
-            write!(w, ",{:.10}", get(s, &params))?;
-        }
         let r = registers.get(k).copied().unwrap_or_default();
-        writeln!(
-            w,
-            ",{},{},{},{:.10},{},{},{}",
-            r.current,
-            r.position,
-            r.velocity,
-            s.qd_raw,
-            goals.get(k).copied().unwrap_or(0),
-            s.law.saturated as u8,
-            s.trip.is_some() as u8
-        )?;
+        let regs = Registers {
+            present_current_raw: r.current as i32,
+            present_position_raw: r.position,
+            present_velocity_raw: r.velocity,
+            goal_current_register: goals.get(k).copied().unwrap_or(0) as i32,
+        };
+        w.row(s, &regs, &[])?;
     }
     w.flush()?;
     Ok(())

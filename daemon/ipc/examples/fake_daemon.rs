@@ -3,9 +3,16 @@
 //! (DaemonStarted, RunStarted, and RunEnded at exit), 1 Hz timing, heartbeats, and answers every
 //! control request with an `ok` Status.
 //!
-//! `fake_daemon --prefix P [--joint NAME]... [--rate HZ] [--duration S]`
+//! `fake_daemon --prefix P [--joint NAME]... [--rate HZ] [--duration S]
+//!              [--idle S] [--run-length S] [--runs N] [--skip-seq N]...`
 //! Prints `ready prefix=P joints=a,b` on stdout once every service exists; exits 0 on SIGTERM,
 //! SIGINT or after `--duration`.
+//!
+//! Without the run options it runs one run (run_id 1, Running) from start to exit, as before.
+//! For loggers: `--idle S` publishes Idle samples (run_id 0) for S s before each run;
+//! `--run-length S` ends each run after S s (a Stopped sample, then RunEnded); `--runs N` runs
+//! N runs with run_id 1..=N (then Stopped samples until exit); `--skip-seq N` (repeatable)
+//! consumes seq N of every joint without publishing it, a gap a subscriber must report.
 
 use std::time::{Duration, Instant};
 
@@ -13,7 +20,7 @@ use ::ipc::iceoryx2::prelude::{NodeBuilder, NodeName, SignalHandlingMode};
 use ::ipc::*;
 
 fn usage() -> ! {
-    eprintln!("usage: fake_daemon --prefix P [--joint NAME]... [--rate HZ] [--duration S]");
+    eprintln!("usage: fake_daemon --prefix P [--joint NAME]... [--rate HZ] [--duration S] [--idle S] [--run-length S] [--runs N] [--skip-seq N]...");
     std::process::exit(2)
 }
 
@@ -22,6 +29,10 @@ fn main() {
     let mut joints: Vec<String> = Vec::new();
     let mut rate = 100.0f64;
     let mut duration = f64::INFINITY;
+    let mut idle = 0.0f64;
+    let mut run_length = f64::INFINITY;
+    let mut runs = 1u64;
+    let mut skip: Vec<u64> = Vec::new();
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut val = || args.next().unwrap_or_else(|| usage());
@@ -30,6 +41,10 @@ fn main() {
             "--joint" => joints.push(val()),
             "--rate" => rate = val().parse().unwrap_or_else(|_| usage()),
             "--duration" => duration = val().parse().unwrap_or_else(|_| usage()),
+            "--idle" => idle = val().parse().unwrap_or_else(|_| usage()),
+            "--run-length" => run_length = val().parse().unwrap_or_else(|_| usage()),
+            "--runs" => runs = val().parse().unwrap_or_else(|_| usage()),
+            "--skip-seq" => skip.push(val().parse().unwrap_or_else(|_| usage())),
             _ => usage(),
         }
     }
@@ -37,7 +52,7 @@ fn main() {
     if joints.is_empty() {
         joints.push("wrist".into());
     }
-    if !(rate > 0.0 && rate <= 10_000.0) {
+    if !(rate > 0.0 && rate <= 10_000.0) || !(idle >= 0.0) || !(run_length > 0.0) || runs == 0 {
         usage()
     }
     let services = Services::new(&prefix).unwrap_or_else(|e| {
@@ -67,14 +82,23 @@ fn main() {
         ev.t_mono_ns = mono(Instant::now());
         let _ = d.events.send_copy(ev);
     };
-    let run_id = 1u64;
     let mut ev = Event::new(EventKind::DaemonStarted, ALL_JOINTS, 0);
     write_text(&mut ev.detail, "fake_daemon");
     send_event(&d, &mut event_seq, ev);
-    let mut ev = Event::new(EventKind::RunStarted, 0, run_id);
-    write_text(&mut ev.detail, "sine 10 deg 0.5 Hz");
-    send_event(&d, &mut event_seq, ev);
+    // The run schedule: run k (1-based) starts at k * idle + (k - 1) * run_length.
+    let mut run_id = 0u64;
+    let mut running = false;
+    let mut run_t0 = 0.0f64;
+    let mut stopped_pending = false;
 
+    if idle == 0.0 {
+        // As before the run options existed: run 1 starts before `ready`.
+        run_id = 1;
+        running = true;
+        let mut ev = Event::new(EventKind::RunStarted, 0, run_id);
+        write_text(&mut ev.detail, "sine 10 deg 0.5 Hz");
+        send_event(&d, &mut event_seq, ev);
+    }
     println!("ready prefix={} joints={}", prefix, joints.join(","));
     use std::io::Write;
     let _ = std::io::stdout().flush();
@@ -92,15 +116,39 @@ fn main() {
         if t >= duration {
             break;
         }
+        if running && t - run_t0 >= run_length {
+            running = false;
+            stopped_pending = true;
+        }
+        let next_start = if run_id == 0 { idle } else { run_id as f64 * run_length + (run_id + 1) as f64 * idle };
+        if !running && !stopped_pending && run_id < runs && t >= next_start {
+            run_id += 1;
+            running = true;
+            run_t0 = t;
+            let mut ev = Event::new(EventKind::RunStarted, 0, run_id);
+            write_text(&mut ev.detail, "sine 10 deg 0.5 Hz");
+            send_event(&d, &mut event_seq, ev);
+        }
+        let run_state = match (running, run_id) {
+            (true, _) => RunState::Running,
+            (false, 0) => RunState::Idle,
+            (false, _) => RunState::Stopped,
+        };
+        let t_run = if running || stopped_pending { t - run_t0 } else { f64::NAN };
         for (i, j) in d.joints.iter().enumerate() {
             seq[i] += 1;
+            while skip.contains(&seq[i]) {
+                seq[i] += 1;
+            }
             let q_ref = center + 10f64.to_radians() * (std::f64::consts::TAU * 0.5 * t).sin();
             let q = q_ref - 0.001;
+            // A current that follows the sine (for plots), about the fixed 2.125 offset.
+            let goal = 2.125 + 20.0 * (std::f64::consts::TAU * 0.5 * t).cos();
             let s = State {
                 seq: seq[i],
                 run_id,
                 t_mono_ns: mono(now),
-                t_run_s: t,
+                t_run_s: t_run,
                 q_ref_rad: q_ref,
                 qd_ref_rad_s: 0.0,
                 q_rad: q,
@@ -113,7 +161,7 @@ fn main() {
                 psi_dot: f64::NAN, // a law that does not produce it: published as NaN
                 kappa_delta: 0.5,
                 nussbaum_n: 1.0,
-                zeta: 0.2,
+                zeta: if t_run.is_finite() { 0.2 + 0.01 * t_run } else { 0.2 },
                 zeta_dot: 0.0,
                 psi_hat_norm: 0.3,
                 u_raw: 0.01,
@@ -122,7 +170,7 @@ fn main() {
                 u_fric: 0.0,
                 tail_activation: 0.0,
                 current_from_u_raw: 2.1,
-                goal_current_raw: 2.125,
+                goal_current_raw: goal,
                 wake_lateness_ns: 1000,
                 cycle_time_ns: 50_000,
                 bus_time_ns: 40_000,
@@ -130,10 +178,10 @@ fn main() {
                 present_position_raw: (q * 4096.0 / std::f64::consts::TAU) as i32,
                 skipped_periods: 0,
                 bus_errors: 0,
-                goal_current_register: 2,
-                present_current_raw: 2,
+                goal_current_register: goal.round() as i16,
+                present_current_raw: (goal * 0.9).round() as i16,
                 saturated: 0,
-                run_state: RunState::Running as u8,
+                run_state: run_state as u8,
                 trip_reason: TripReason::None as u8,
                 alert: 0,
             };
@@ -141,8 +189,16 @@ fn main() {
                 eprintln!("fake_daemon: publish: {e:?}");
             }
         }
+        if stopped_pending {
+            // The Stopped sample is out: now the event (a daemon publishes state, then events).
+            stopped_pending = false;
+            let mut ev = Event::new(EventKind::RunEnded, 0, run_id);
+            ev.reason = TripReason::None as u8;
+            send_event(&d, &mut event_seq, ev);
+        }
         while let Ok(Some(req)) = d.control.receive() {
-            let r = ControlResponse::accepted(req.payload().request_id, RunState::Running, run_id);
+            let rs = if running { RunState::Running } else { RunState::Idle };
+            let r = ControlResponse::accepted(req.payload().request_id, rs, run_id);
             let _ = req.send_copy(r);
         }
         if last_beat.elapsed() >= qos::HEARTBEAT_PERIOD {
@@ -169,8 +225,10 @@ fn main() {
             break;
         }
     }
-    let mut ev = Event::new(EventKind::RunEnded, 0, run_id);
-    ev.reason = TripReason::None as u8;
-    send_event(&d, &mut event_seq, ev);
+    if running {
+        let mut ev = Event::new(EventKind::RunEnded, 0, run_id);
+        ev.reason = TripReason::None as u8;
+        send_event(&d, &mut event_seq, ev);
+    }
     send_event(&d, &mut event_seq, Event::new(EventKind::DaemonStopping, ALL_JOINTS, run_id));
 }
