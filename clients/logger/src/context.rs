@@ -158,3 +158,39 @@ pub fn estimate_frequency(rows: &[Row]) -> Option<f64> {
     let dt = crossings.last()? - crossings.first()?;
     (dt > 0.0).then(|| half_periods / (2.0 * dt))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(t: f64, q_ref: f64) -> Row {
+        Row {
+            t,
+            q: q_ref,
+            q_ref,
+            e: 0.0,
+            zeta: 0.9,
+            zeta_dot: 0.0,
+            saturated: false,
+            u_cmd: 0.01,
+            goal_current_raw: 3.0,
+            present_current_raw: 3.0,
+            psi_hat_norm: 0.0,
+            wake_lateness_ns: 0,
+            cycle_time_ns: 0,
+            bus_time_ns: 0,
+        }
+    }
+
+    #[test]
+    fn the_reference_frequency_is_inferred_from_zero_crossings() {
+        let rows: Vec<Row> = (0..2400).map(|k| k as f64 / 24.0).map(|t| row(t, 2.44 + 0.17 * (std::f64::consts::TAU * 0.05 * t).sin())).collect();
+        let f = estimate_frequency(&rows).unwrap();
+        assert!((f - 0.05).abs() < 1e-3, "{f}");
+        let flat: Vec<Row> = (0..100).map(|k| row(k as f64, 1.0)).collect();
+        assert_eq!(estimate_frequency(&flat), None);
+        let c = Context::infer(&rows);
+        assert_eq!(c.source, "inferred");
+        assert_eq!((c.max_control, c.max_current_raw, c.zeta0), (0.01, 3.0, 0.9));
+    }
+}

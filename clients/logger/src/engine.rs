@@ -56,7 +56,11 @@ pub fn event_json(e: &Event) -> Json {
         "run_id": e.run_id,
         "kind": e.kind().map_or_else(|v| v.to_string(), |k| k.name().to_string()),
         "joint": e.joint,
-        "reason": e.reason_name().map_or_else(|| e.reason.to_string(), str::to_string),
+        "reason": match (e.reason_name(), e.reason) {
+            (Some(n), _) => json!(n),
+            (None, 0) => Json::Null,
+            (None, r) => json!(r),
+        },
         "value": e.value,
         "detail": e.detail(),
     })

@@ -166,7 +166,7 @@ where
     DB::ErrorType: 'static,
 {
     root.fill(&WHITE)?;
-    let root = root.titled(&input.title, ("sans-serif", 28))?;
+    let root = root.margin(10, 0, 0, 10).titled(&input.title, ("sans-serif", 28))?;
     let panels = root.split_evenly((4, 1));
     let r = input.rows;
     let deg = |v: f64| v.to_degrees();

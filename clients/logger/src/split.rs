@@ -380,7 +380,7 @@ mod tests {
         ]);
         assert_eq!(a.missed, 7);
         assert_eq!(a.lost(), Some(7));
-        assert_eq!(a.received, 38 - 7 + 3);
+        assert_eq!(a.received, 38 - 7);
         assert_eq!(a.expected(), 38);
         assert_eq!((a.first_seq, a.last_seq, a.upper_bound), (Some(4), Some(38), Some(42)));
     }
