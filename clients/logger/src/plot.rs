@@ -134,12 +134,13 @@ where
         .axis_desc_style(("sans-serif", 16))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()?;
-    for (name, colour, pts) in &p.series {
+    for (k, (name, colour, pts)) in p.series.iter().enumerate() {
         let c = *colour;
+        let w = if k == 0 && p.series.len() > 1 { 5 } else { 2 };
         chart
-            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))?
+            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(w)))?
             .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(w)));
     }
     for (name, colour, y) in &p.lines {
         if !y.is_finite() {
@@ -187,7 +188,8 @@ where
         Panel {
             caption: "Position",
             y_label: "angle (deg)",
-            series: vec![("q_ref (deg)", grey, col(&|x| deg(x.q_ref))), ("q (deg)", blue, col(&|x| deg(x.q)))],
+            // q_ref wide and light underneath, so it stays visible where q tracks it closely.
+            series: vec![("q_ref (deg)", RGBColor(170, 170, 170), col(&|x| deg(x.q_ref))), ("q (deg)", blue, col(&|x| deg(x.q)))],
             lines: vec![],
         },
         Panel {
