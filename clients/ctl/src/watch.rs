@@ -359,8 +359,11 @@ pub fn event_line(e: &Event, now_mono: u64) -> String {
     if e.run_id != 0 {
         s.push_str(&format!(" run {}", e.run_id));
     }
-    if let Some(r) = e.reason_name() {
-        s.push_str(&format!(" {r}"));
+    // A reason of None is noise except on RunEnded, where it means a normal end.
+    match e.reason_name() {
+        Some("None") if e.kind() == Ok(ipc::EventKind::RunEnded) => s.push_str(" normal end"),
+        Some("None") | None => {}
+        Some(r) => s.push_str(&format!(" {r}")),
     }
     if e.value.is_finite() {
         s.push_str(&format!(" value {:.3}", e.value));
