@@ -269,12 +269,14 @@ mod tests {
 
     #[test]
     fn status_json_has_every_part_with_degrees_and_nulls() {
-        let mut s = State::default();
-        s.run_state = RunState::Running as u8;
-        s.q_rad = 1.0f64.to_radians() * 140.0;
-        s.e_rad = 0.5f64.to_radians();
-        s.t_mono_ns = 1_000_000_000;
-        s.present_current_raw = -12;
+        let s = State {
+            run_state: RunState::Running as u8,
+            q_rad: 140.0f64.to_radians(),
+            e_rad: 0.5f64.to_radians(),
+            t_mono_ns: 1_000_000_000,
+            present_current_raw: -12,
+            ..State::default()
+        };
         let mut liveness = Liveness::default();
         liveness.add(&[heartbeat_id::BEAT]);
         let rep = StatusReport {
