@@ -21,6 +21,16 @@ fn npidctl(prefix: &str, args: &[&str]) -> Output {
     out
 }
 
+/// Waits until npidctl reaches the daemon: `Ipc::connect` returns once the state service exists,
+/// and the daemon creates its control service just after it.
+fn wait_ready(prefix: &str) {
+    let ok = eventually(20 * S, || {
+        let out = Command::new(env!("CARGO_BIN_EXE_npidctl")).args(["--ipc-prefix", prefix, "--timeout", "2", "status", "--wait", "0"]).output().unwrap();
+        out.status.code() == Some(0)
+    });
+    assert!(ok, "npidctl status never reached the daemon under {prefix}");
+}
+
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
@@ -33,6 +43,7 @@ fn start_status_refused_set_stop_then_torque_is_off_and_the_run_is_listed() {
     let p = prefix("ctl");
     let _daemon = start_npidd(&cfg, &p, false);
     let _ipc = Ipc::connect(&p, 20 * S);
+    wait_ready(&p);
 
     let out = npidctl(&p, &["start", "--duration", "5", "--amplitude-deg", "5"]);
     assert_eq!(out.status.code(), Some(0), "start failed");
@@ -88,6 +99,7 @@ fn arm_disarm_and_a_run_from_a_config_file() {
     let p = prefix("ctl-arm");
     let _daemon = start_npidd(&cfg, &p, false);
     let _ipc = Ipc::connect(&p, 20 * S);
+    wait_ready(&p);
 
     let out = npidctl(&p, &["arm"]);
     assert_eq!(out.status.code(), Some(0));
