@@ -143,3 +143,40 @@ fn usage_errors_exit_2_and_an_absent_daemon_exits_3() {
     assert_eq!(v["reachable"], false);
     assert!(Path::new(env!("CARGO_BIN_EXE_npidctl")).exists());
 }
+
+#[test]
+fn a_guard_trip_shows_in_status_and_runs_refuses_starts_and_clears() {
+    let scratch = Scratch::new("ctl-trip");
+    let sim = DxlSim::start(&scratch, &[]);
+    // A tiny position guard and big gains: the joint leaves the guard within seconds.
+    let extra = "[joint.overrides]\nguard = { q_abs_guard_deg = 1.5 }\nreference = { amplitude_deg = 1.0 }\n";
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", extra);
+    let p = prefix("ctl-trip");
+    let _daemon = start_npidd(&cfg, &p, false);
+    let _ipc = Ipc::connect(&p, 20 * S);
+    wait_ready(&p);
+
+    assert_eq!(npidctl(&p, &["start", "--param", "k_delta=3", "--param", "gamma_link=6"]).status.code(), Some(0));
+    let mut status = serde_json::Value::Null;
+    let tripped = eventually(60 * S, || {
+        let out = Command::new(env!("CARGO_BIN_EXE_npidctl")).args(["--ipc-prefix", &p, "status", "--json", "--wait", "0.1"]).output().unwrap();
+        status = serde_json::from_slice(&out.stdout).unwrap_or_default();
+        status["run_state"] == "Tripped"
+    });
+    assert!(tripped, "no trip: {status}");
+    assert_eq!(status["trip_reason"], "PositionGuard", "{status}");
+    assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)), "tripped but not safe");
+
+    let out = npidctl(&p, &["start"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out.stderr).contains("Tripped"), "{}", text(&out.stderr));
+
+    let out = npidctl(&p, &["runs"]);
+    assert_eq!(out.status.code(), Some(0));
+    let s = text(&out.stdout);
+    assert!(s.contains("tripped: PositionGuard") && s.contains("guard trip PositionGuard"), "{s}");
+
+    let out = npidctl(&p, &["clear-trip"]);
+    assert_eq!(out.status.code(), Some(0));
+    assert!(text(&out.stdout).contains("Idle"), "{}", text(&out.stdout));
+}
