@@ -1,7 +1,7 @@
 //! `npid`: offline tools around the controller. Each subcommand lives in its own module with an
 //! `Args` struct and a `run` function; adding one is a variant here and a module.
 
-use lab::{import, replay, sim};
+use lab::{demo, import, replay, sim};
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -21,6 +21,8 @@ enum Command {
     Import(import::Args),
     /// Closed loop around the virtual actuator in virtual time; writes samples.csv and summary.json.
     Sim(sim::Args),
+    /// The headline experiment end to end: dxl-sim, npidd, supervisor and logger as processes.
+    Demo(demo::Args),
 }
 
 fn main() -> ExitCode {
@@ -29,6 +31,7 @@ fn main() -> ExitCode {
         Command::Replay(a) => replay::run(a),
         Command::Import(a) => import::run(a),
         Command::Sim(a) => sim::run(a),
+        Command::Demo(a) => demo::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
