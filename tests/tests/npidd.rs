@@ -269,3 +269,32 @@ fn the_health_slot_trips_on_temperature() {
     assert_eq!(trip.value, 35.0);
     assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)));
 }
+
+fn mode_of(sim: &DxlSim) -> u8 {
+    let r = sim.ctl("get 6 11 1");
+    u8::from_str_radix(r.strip_prefix("ok ").unwrap(), 16).unwrap()
+}
+
+#[test]
+fn stop_restores_the_default_mode_or_holds_position_when_configured() {
+    for (name, extra, want_torque, want_mode) in [
+        ("restore", "[joint.overrides]\nstartup = { restore_mode = true, default_mode = 3 }\n", 0u8, 3u8),
+        ("hold", "safe_state = \"hold\"\n", 1, 3),
+        ("plain", "", 0, 0),
+    ] {
+        let scratch = Scratch::new(&format!("safe-{name}"));
+        let sim = DxlSim::start(&scratch, &[]);
+        let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", extra);
+        let p = prefix(&format!("safe-{name}"));
+        let _daemon = start_npidd(&cfg, &p, false);
+        let ipc = Ipc::connect(&p, 20 * S);
+        let r = ipc.request(ControlRequest::start_run(1, ReferenceSpec::default()));
+        assert_eq!(r.ok, 1, "{name}: {}", r.detail());
+        std::thread::sleep(2 * S);
+        assert_eq!(mode_of(&sim), 0, "{name}: runs in current mode");
+        let r = ipc.request(ControlRequest::new(ControlKind::Stop, 2));
+        assert_eq!(r.ok, 1, "{name}: {}", r.detail());
+        let (torque, goal) = sim.torque_and_goal(6);
+        assert_eq!((torque, goal, mode_of(&sim)), (want_torque, 0, want_mode), "{name}");
+    }
+}

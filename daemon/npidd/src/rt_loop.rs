@@ -194,11 +194,22 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         self.cycle.joints[k].running = false;
         self.cycle.joints[k].goal_register = 0;
         let r = sequence::make_safe(&mut self.cycle.master, id).await;
+        let st = &self.cfg.joints[k].controller.startup;
+        if st.restore_mode && self.cfg.joints[k].safe_state == SafeState::TorqueOff {
+            // The paper's --restore-mode: back to the configured default mode (torque is off,
+            // so the EEPROM write is allowed).
+            let mode = st.default_mode;
+            self.cycle.master.write_u8(id, addr::OPERATING_MODE, mode).await?;
+            // The mode write reset Goal Current to Current Limit: back to 0.
+            self.cycle.master.write_i16(id, addr::GOAL_CURRENT, 0).await?;
+        }
         if self.cfg.joints[k].safe_state == SafeState::Hold {
             // Hold the present position in position mode (gravity-loaded joints).
             let m = &mut self.cycle.master;
-            let pos = m.read_i32(id, addr::PRESENT_POSITION).await?.data;
+            // Position mode reports the one-turn position: read it after the switch.
             m.write_u8(id, addr::OPERATING_MODE, dynamixel::control_table::operating_mode::POSITION).await?;
+            m.write_i16(id, addr::GOAL_CURRENT, 0).await?;
+            let pos = m.read_i32(id, addr::PRESENT_POSITION).await?.data;
             m.write_i32(id, addr::GOAL_POSITION, pos).await?;
             m.write_u8(id, addr::TORQUE_ENABLE, 1).await?;
         }
