@@ -111,22 +111,12 @@ pub fn state_json(s: &State, now_mono_ns: u64) -> Value {
 }
 
 pub fn timing_json(t: &Timing) -> Value {
-    json!({
-        "seq": t.seq,
-        "window_s": t.window_s,
-        "lateness_p50_ns": t.lateness_p50_ns,
-        "lateness_p99_ns": t.lateness_p99_ns,
-        "lateness_p999_ns": t.lateness_p999_ns,
-        "lateness_max_ns": t.lateness_max_ns,
-        "cycle_p50_ns": t.cycle_p50_ns,
-        "cycle_p99_ns": t.cycle_p99_ns,
-        "cycle_max_ns": t.cycle_max_ns,
-        "bus_p50_ns": t.bus_p50_ns,
-        "bus_p99_ns": t.bus_p99_ns,
-        "bus_max_ns": t.bus_max_ns,
-        "overruns": t.overruns,
-        "cycles": t.cycles,
-    })
+    // Every field of the contract type, under its own name (the type derives Serialize).
+    let mut v = serde_json::to_value(t).expect("plain numbers serialise");
+    if let Some(o) = v.as_object_mut() {
+        o.remove("t_mono_ns");
+    }
+    v
 }
 
 impl StatusReport {

@@ -325,22 +325,7 @@ impl RunRecorder {
             "note": "statistics over this run's received samples; skipped_periods and bus_errors are the increase of the daemon's cumulative counters over the run",
         });
         if let Some(t) = daemon {
-            j["daemon_window"] = json!({
-                "seq": t.seq,
-                "window_s": t.window_s,
-                "lateness_p50_ns": t.lateness_p50_ns,
-                "lateness_p99_ns": t.lateness_p99_ns,
-                "lateness_p999_ns": t.lateness_p999_ns,
-                "lateness_max_ns": t.lateness_max_ns,
-                "cycle_p50_ns": t.cycle_p50_ns,
-                "cycle_p99_ns": t.cycle_p99_ns,
-                "cycle_max_ns": t.cycle_max_ns,
-                "bus_p50_ns": t.bus_p50_ns,
-                "bus_p99_ns": t.bus_p99_ns,
-                "bus_max_ns": t.bus_max_ns,
-                "overruns": t.overruns,
-                "cycles": t.cycles,
-            });
+            j["daemon_window"] = serde_json::to_value(t).expect("plain numbers serialise");
         }
         j
     }

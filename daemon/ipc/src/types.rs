@@ -667,6 +667,7 @@ impl Event {
 /// Percentiles from the daemon's histograms, ns.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 #[type_name("npid::Timing.v1")]
 pub struct Timing {
     pub seq: u64,

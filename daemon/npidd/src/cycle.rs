@@ -50,6 +50,23 @@ pub struct JointSlot {
     pub health: Health,
 }
 
+impl JointSlot {
+    /// A joint at rest, not driven, with this controller.
+    pub fn new(id: u8, controller: Controller) -> Self {
+        JointSlot {
+            id,
+            controller,
+            running: false,
+            present: Default::default(),
+            alert: false,
+            sample: Default::default(),
+            goal_register: 0,
+            fault: None,
+            health: Default::default(),
+        }
+    }
+}
+
 /// Temperature, input voltage and Hardware Error Status, read about once a second.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Health {

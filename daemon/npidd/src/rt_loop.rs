@@ -105,17 +105,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         let joints: Vec<JointSlot> = cfg
             .joints
             .iter()
-            .map(|j| JointSlot {
-                id: j.id,
-                controller: npid::Joint::new(j.controller.to_params()),
-                running: false,
-                present: Default::default(),
-                alert: false,
-                sample: Default::default(),
-                goal_register: 0,
-                fault: None,
-                health: Default::default(),
-            })
+            .map(|j| JointSlot::new(j.id, npid::Joint::new(j.controller.to_params())))
             .collect();
         let n = joints.len();
         let cycle = Cycle::new(master, joints, cfg.bus.fast_sync_read, cfg.bus.max_consecutive_errors);

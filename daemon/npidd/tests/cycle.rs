@@ -18,17 +18,7 @@ fn setup(ids: &[u8]) -> (VirtualBus<Joint>, Cycle<VirtualPort<Joint>>) {
     let cfg = Config::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/headline.toml"))).unwrap();
     let joints = ids
         .iter()
-        .map(|&id| JointSlot {
-            id,
-            controller: npid::Joint::new(cfg.to_params()),
-            running: false,
-            present: Default::default(),
-            alert: false,
-            sample: Default::default(),
-            goal_register: 0,
-            fault: None,
-            health: Default::default(),
-        })
+        .map(|&id| JointSlot::new(id, npid::Joint::new(cfg.to_params())))
         .collect();
     (vb, Cycle::new(m, joints, true, 3))
 }
