@@ -79,16 +79,11 @@ fn master(link: &Path) -> Master<tokio_serial::SerialStream> {
     m
 }
 
+/// The daemon's own sequences (dynamixel::sequence) over the PTY.
 async fn startup(m: &mut Master<tokio_serial::SerialStream>, id: u8) {
-    let ping = m.ping(id).await.unwrap();
-    assert_eq!(Model::from_model_number(ping.data.model_number), Some(Model::Xm430W350));
-    m.write_u8(id, addr::TORQUE_ENABLE, 0).await.unwrap();
-    m.write_u8(id, addr::RETURN_DELAY_TIME, 0).await.unwrap();
-    m.set_return_delay(0);
-    m.write_u8(id, addr::OPERATING_MODE, 0).await.unwrap();
-    m.write_i16(id, addr::GOAL_CURRENT, 0).await.unwrap();
-    m.write_u8(id, addr::BUS_WATCHDOG, 5).await.unwrap();
-    m.write_u8(id, addr::TORQUE_ENABLE, 1).await.unwrap();
+    let found = dynamixel::sequence::identify(m, id, Some(Model::Xm430W350)).await.unwrap();
+    assert!(!found.alert);
+    dynamixel::sequence::enter_current_mode(m, id, dynamixel::sequence::CurrentMode { return_delay: 0, bus_watchdog: 5 }).await.unwrap();
 }
 
 async fn present(m: &mut Master<tokio_serial::SerialStream>) -> PresentBlock {
