@@ -21,6 +21,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+mod common;
+
 struct Args {
     mode: String,
     interval_us: u64,
@@ -30,20 +32,14 @@ struct Args {
 }
 
 fn parse() -> Args {
-    let mut a = Args { mode: "rt".into(), interval_us: 1000, seconds: 5.0, priority: 80, cpu: None };
-    let mut it = std::env::args().skip(1);
-    while let Some(k) = it.next() {
-        let mut val = || it.next().unwrap_or_else(|| panic!("{k} needs a value"));
-        match k.as_str() {
-            "--mode" => a.mode = val(),
-            "--interval-us" => a.interval_us = val().parse().expect("--interval-us"),
-            "--seconds" => a.seconds = val().parse().expect("--seconds"),
-            "--priority" => a.priority = val().parse().expect("--priority"),
-            "--cpu" => a.cpu = Some(val().parse().expect("--cpu")),
-            "--bench" => {} // cargo bench passes this to harness=false benches
-            other => panic!("unknown argument {other}"),
-        }
-    }
+    let a = common::Args::parse(&["--mode", "--interval-us", "--seconds", "--priority", "--cpu"]);
+    let a = Args {
+        mode: a.string("--mode", "rt"),
+        interval_us: a.or("--interval-us", 1000),
+        seconds: a.or("--seconds", 5.0),
+        priority: a.or("--priority", 80),
+        cpu: a.get("--cpu").map(|c| c.parse().expect("--cpu")),
+    };
     assert!(a.interval_us > 0 && a.seconds > 0.0);
     a
 }
@@ -143,10 +139,6 @@ fn run_tokio(a: &Args, n: u64) -> (CycleStats, thread::Applied, u64) {
     (t.join().unwrap(), applied, 0)
 }
 
-fn us(ns: u64) -> String {
-    format!("{:.1}", ns as f64 / 1000.0)
-}
-
 fn main() {
     let a = parse();
     let n = ((a.seconds * 1e6) / a.interval_us as f64).ceil().max(1.0) as u64;
@@ -158,28 +150,15 @@ fn main() {
     for w in &applied.warnings {
         eprintln!("WARNING: {w}");
     }
-    let l = s.lateness.summary();
-    println!(
-        "RESULT mode={} interval_us={} samples={} p50_us={} p99_us={} p999_us={} max_us={} \
-         mean_us={:.1} overruns={} skipped={} saturated={} ring_drops={} policy={} priority={} \
-         memory_locked={} cpu_dma_latency_us={} cpus={:?} warnings={}",
-        a.mode,
-        a.interval_us,
-        l.count,
-        us(l.p50_ns),
-        us(l.p99_ns),
-        us(l.p999_ns),
-        us(l.max_ns),
-        l.mean_ns / 1000.0,
-        s.overruns,
-        s.skipped,
-        l.saturated,
-        dropped,
-        applied.policy,
-        applied.priority,
-        applied.memory_locked,
-        applied.cpu_dma_latency_us.map_or("none".to_string(), |v| v.to_string()),
-        applied.cpus,
-        applied.warnings.len()
-    );
+    use common::kv;
+    let extra = [
+        kv("ring_drops", dropped),
+        kv("policy", &applied.policy),
+        kv("priority", applied.priority),
+        kv("memory_locked", applied.memory_locked),
+        kv("cpu_dma_latency_us", applied.cpu_dma_latency_us.map_or("none".to_string(), |v| v.to_string())),
+        kv("cpus", format!("{:?}", applied.cpus)),
+        kv("warnings", applied.warnings.len()),
+    ];
+    println!("{}", common::result_line(&a.mode, a.interval_us, &s, &extra));
 }
