@@ -64,8 +64,8 @@ for alt in $(seq 1 "$ALTERNATIONS"); do
             wait "$CHURN_PID" 2>/dev/null || true
             extra=$(sed -n 's/^RESULT mode=churn //p' "$dir/churn.out")
         fi
-        rc=$(stop_daemon)
-        echo "churn=$churn alt=$alt $line npidd_exit=$rc $extra" | tee -a "$OUT/results.txt" >&2
+        stop_daemon
+        echo "churn=$churn alt=$alt $line npidd_exit=$NPIDD_RC $extra" | tee -a "$OUT/results.txt" >&2
     done
 done
 python3 ops/bench/summarise.py churn "$OUT/results.txt" | tee "$OUT/summary.txt"

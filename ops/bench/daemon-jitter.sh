@@ -60,10 +60,10 @@ run_npidd() {
     start_daemon "$rate" "bench-$$-$tag" "$dir"
     line=$("$PROBE" --prefix "bench-$$-$tag" --interval-us "$interval" --seconds "$secs" \
         --warmup "$WARMUP" --poll-us "$POLL_US" 2>>"$dir/probe.log" | grep '^RESULT' || true)
-    rc=$(stop_daemon)
+    stop_daemon
     grep -h 'real-time:' "$dir/npidd.log" >>"$OUT/warnings.txt" || true
     [ -n "$line" ] || { echo "npidd run $tag gave no result; see $dir" >&2; line="RESULT mode=npidd-failed"; }
-    echo "$line npidd_exit=$rc"
+    echo "$line npidd_exit=$NPIDD_RC"
 }
 
 : >"$OUT/results.txt"

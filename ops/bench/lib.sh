@@ -101,12 +101,11 @@ TOML
     NPIDD_PID=$!
 }
 
-# stop_daemon: SIGTERM to npidd (safe state, exit 0), then dxl-sim. Prints npidd's exit code.
+# stop_daemon: SIGTERM to npidd (safe state, exit 0), then dxl-sim. Sets NPIDD_RC.
 stop_daemon() {
-    local rc=0
+    NPIDD_RC=0
     kill -TERM "$NPIDD_PID" 2>/dev/null || true
-    wait "$NPIDD_PID" || rc=$?
+    wait "$NPIDD_PID" || NPIDD_RC=$?
     kill -TERM "$SIM_PID" 2>/dev/null || true
     wait "$SIM_PID" 2>/dev/null || true
-    echo "$rc"
 }

@@ -63,6 +63,15 @@ def daemon(rows):
             med(m, "cycle_p50_us"), med(m, "cycle_p99_us"), med(m, "cycle_max_us"),
             med(m, "bus_p50_us"), med(m, "bus_p99_us"), med(m, "bus_p99_us") / T, med(m, "bus_max_us"),
             int(med(m, "seq_lost"))))
+    print("  wake lateness split (medians): OS wake latency of wakes whose deadline was ahead when "
+          "the previous cycle ended | wakes late because the previous cycle ran past the deadline")
+    ct = {rate: med([r for r in rows if r["mode"] == "cyclictest" and r["rate"] == rate], "p99_us")
+          for rate in dict.fromkeys(r["rate"] for r in d)}
+    for rate in dict.fromkeys(r["rate"] for r in d):
+        m = [r for r in d if r["rate"] == rate]
+        print("    %sHz: sched p50 %.1f p99 %.1f p99.9 %.1f max %.1f us (p99 %.2fx cyclictest's) | late by work: %d of %d wakes" % (
+            rate, med(m, "sched_p50_us"), med(m, "sched_p99_us"), med(m, "sched_p999_us"), med(m, "sched_max_us"),
+            med(m, "sched_p99_us") / max(ct[rate], 1e-9), int(med(m, "late_by_work")), int(med(m, "samples"))))
     print("  per alternation (overruns/skipped from the state stream | the daemon's Timing totals):")
     for r in d:
         print("    %sHz alt %s: overruns %s skipped %s | Timing: overruns +%s over %s cycles, "

@@ -16,6 +16,10 @@
 //!   wake) = `pub_wake`, and minus `t_mono_ns + cycle_time_ns` (the cycle's end, when the sample
 //!   enters the RT -> IPC ring) = `pub_end`. Includes up to `--poll-us` of this subscriber's own
 //!   polling;
+//! - `sched_*`: the lateness of only those wakes whose deadline was still ahead when the previous
+//!   cycle's work ended (`t_mono_ns + cycle_time_ns` of the previous sample), i.e. the OS's wake
+//!   latency proper, comparable to cyclictest's; `late_by_work` counts the other wakes, late
+//!   because the previous cycle ran past this deadline (the cycle, not the scheduler);
 //! - `seq` gaps (samples this subscriber lost: its queue overflowed) and samples not `running`;
 //! - the daemon's `Timing` messages in the window: the median of their per-window p99 and p99.9,
 //!   the largest max, and the increase of the daemon's cumulative `overruns` and `cycles`.
@@ -92,6 +96,9 @@ fn main() {
     let mut stats = CycleStats::new(&cfg).unwrap();
     let mut pub_wake = Metric::new("pub_wake", 1_000_000_000, 3).unwrap();
     let mut pub_end = Metric::new("pub_end", 1_000_000_000, 3).unwrap();
+    let mut sched = Metric::new("sched", 1_000_000_000, 3).unwrap();
+    let mut late_by_work = 0u64;
+    let mut prev_end: Option<u64> = None;
     let (mut prev_seq, mut prev_skipped): (Option<u64>, Option<u32>) = (None, None);
     let (mut gaps, mut lost, mut not_running) = (0u64, 0u64, 0u64);
     let mut windows: Vec<ipc::Timing> = Vec::new();
@@ -110,6 +117,14 @@ fn main() {
                     lost += s.seq.saturating_sub(p + 1);
                 }
             }
+            let lateness = s.wake_lateness_ns.max(0) as u64;
+            let deadline = s.t_mono_ns.saturating_sub(lateness);
+            match prev_end {
+                Some(e) if prev_seq == Some(s.seq.wrapping_sub(1)) && e >= deadline => late_by_work += 1,
+                Some(_) if prev_seq == Some(s.seq.wrapping_sub(1)) => sched.record(lateness),
+                _ => {}
+            }
+            prev_end = Some(s.t_mono_ns + s.cycle_time_ns);
             prev_seq = Some(s.seq);
             let skipped = prev_skipped.map_or(0, |p| s.skipped_periods.saturating_sub(p)) as u64;
             prev_skipped = Some(s.skipped_periods);
@@ -117,7 +132,7 @@ fn main() {
                 not_running += 1;
             }
             stats.record(&CycleSample {
-                lateness_ns: s.wake_lateness_ns.max(0) as u64,
+                lateness_ns: lateness,
                 cycle_ns: s.cycle_time_ns,
                 bus_ns: s.bus_time_ns,
                 skipped,
@@ -138,6 +153,8 @@ fn main() {
     let mut extra = vec![kv("period_us", interval_us)];
     extra.extend(metric_fields("cycle", &stats.cycle));
     extra.extend(metric_fields("bus", &stats.bus));
+    extra.extend(metric_fields("sched", &sched));
+    extra.push(kv("late_by_work", late_by_work));
     extra.extend(metric_fields("pub_wake", &pub_wake));
     extra.extend(metric_fields("pub_end", &pub_end));
     extra.extend([

@@ -92,6 +92,9 @@ pub struct Runner<T> {
     seq: Vec<u64>,
     event_seq: u64,
     period: Period,
+    /// The period index at or after which the timing statistics are next handed over (once a
+    /// second on the schedule; `>=` so a wake that skips periods cannot miss it).
+    next_stats_k: u64,
     /// Consecutive failed cycles after which the bus counts as lost (exit BUS_LOST).
     bus_lost_cycles: u32,
     /// Joint names for event texts (leaked once at startup so formatting borrows nothing).
@@ -133,6 +136,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             seq: vec![0; n],
             event_seq: 0,
             period,
+            next_stats_k: 0,
             bus_lost_cycles,
             names: Vec::new(),
         }
@@ -225,6 +229,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
 
     fn rebase(&mut self) {
         self.period = Period::new(self.period.period()).expect("same period");
+        self.next_stats_k = 0;
     }
 
     /// One command between cycles.
@@ -372,7 +377,16 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             if running && report.bus_ok {
                 self.cycle.step(t);
             }
-            let write_ok = if running && report.bus_ok { self.cycle.write().await.is_ok() } else { true };
+            // Bus time is both transactions: the read (timed by the cycle) and the write.
+            let mut bus_ns = report.bus_time.as_nanos() as u64;
+            let write_ok = if running && report.bus_ok {
+                let w0 = MonoTime::now();
+                let ok = self.cycle.write().await.is_ok();
+                bus_ns += MonoTime::now().saturating_sub(w0);
+                ok
+            } else {
+                true
+            };
             let consecutive = self.cycle.end_cycle(report.bus_ok && write_ok);
             let cycle_ns = MonoTime::now().saturating_sub(tick.woke);
 
@@ -403,11 +417,12 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             }
 
             for k in 0..n {
-                self.publish(k, &tick, cycle_ns, report.bus_time.as_nanos() as u64, t);
+                self.publish(k, &tick, cycle_ns, bus_ns, t);
             }
-            self.ports.stats.record(CycleSample::from_tick(&tick, cycle_ns, report.bus_time.as_nanos() as u64));
-            if tick.k % (self.cfg.rate_hz.ceil() as u64).max(1) == 0 {
+            self.ports.stats.record(CycleSample::from_tick(&tick, cycle_ns, bus_ns));
+            if tick.k >= self.next_stats_k {
                 self.ports.stats.publish();
+                self.next_stats_k = tick.k + (self.cfg.rate_hz.ceil() as u64).max(1);
             }
             self.ports.health.cycles.fetch_add(1, Ordering::Relaxed);
 
