@@ -9,7 +9,7 @@
 #
 # Environment (defaults in brackets):
 #   ALTERNATIONS [3]    pairs of runs
-#   SECONDS      [10]   measured seconds per run
+#   RUN_SECONDS  [10]   measured seconds per run
 #   WARMUP       [2]    seconds of the run not measured
 #   RATE         [1000] loop rate in Hz
 #   CHURN_HZ     [20]   attach/detach cycles per second
@@ -19,7 +19,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 
 ALTERNATIONS="${ALTERNATIONS:-3}"
-SECONDS_RUN="${SECONDS:-10}"
+SECONDS_RUN="${RUN_SECONDS:-10}"
 WARMUP="${WARMUP:-2}"
 RATE="${RATE:-1000}"
 CHURN_HZ="${CHURN_HZ:-20}"

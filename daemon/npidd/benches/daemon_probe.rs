@@ -58,9 +58,10 @@ fn main() {
     let node = ipc::node::<ipc::Ipc>(&format!("bench-probe-{}", std::process::id())).expect("iceoryx2 node");
     let client = Client::new(&services, node);
     let start = Instant::now();
-    let state = loop {
-        match client.state_subscriber(&joint) {
-            Ok(s) => break s,
+    // The daemon creates its services one after the other: wait for both.
+    let (state, timing) = loop {
+        match client.state_subscriber(&joint).and_then(|s| Ok((s, client.timing_subscriber()?))) {
+            Ok(st) => break st,
             Err(e) if start.elapsed() > wait => {
                 eprintln!("daemon_probe: no state service under {prefix}: {e}");
                 std::process::exit(1);
@@ -68,7 +69,6 @@ fn main() {
             Err(_) => std::thread::sleep(Duration::from_millis(50)),
         }
     };
-    let timing = client.timing_subscriber().expect("timing subscriber");
 
     // Wait for `running`, then the warm-up.
     let mut running_since: Option<Instant> = None;
