@@ -14,7 +14,7 @@
 #   RATE         [1000] loop rate in Hz
 #   CHURN_HZ     [20]   attach/detach cycles per second
 #   FRESH_NODE   [1]    a new iceoryx2 node per attach (0: one node, only the ports churn)
-#   PRIORITY, CPU, PACE, POLL_US, OUT, CARGO_TARGET_DIR as in daemon-jitter.sh
+#   PRIORITY, CPU, PACE, SIM_PRIO, POLL_US, OUT, CARGO_TARGET_DIR as in daemon-jitter.sh
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 

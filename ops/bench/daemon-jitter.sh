@@ -21,6 +21,7 @@
 #   MODES        ["npidd rt tokio"]  what runs beside cyclictest (rt = the bare loop of jitter.rs)
 #   PRIORITY     [80]  SCHED_FIFO priority for all
 #   CPU          []    pin all to this CPU (empty: no pinning)
+#   SIM_PRIO     []    run dxl-sim at SCHED_FIFO SIM_PRIO (empty: normal priority)
 #   PACE         [1]   dxl-sim delays replies by their wire time at 1 Mbps (0: as fast as the PTY)
 #   POLL_US      [100] the probe's polling interval (adds up to this to the publish latency)
 #   HIST_MAX_US  [100000]  cyclictest histogram range; later wakes count as overflows (at max)

@@ -66,7 +66,11 @@ start_daemon() {
     local rate="$1" prefix="$2" dir="$3" pace=()
     mkdir -p "$dir"
     [ "${PACE:-1}" = 1 ] && pace=(--pace)
-    "$DXL_SIM" --link "$dir/ttyDXL" --config config/sim/wrist.toml "${pace[@]}" >"$dir/sim.out" 2>"$dir/sim.log" &
+    local chrt=()
+    # SIM_PRIO=N runs dxl-sim at SCHED_FIFO N (below the loop's): the virtual device then
+    # answers like hardware, not like a normal-priority process on a shared CPU.
+    [ -n "${SIM_PRIO:-}" ] && chrt=(chrt -f "$SIM_PRIO")
+    "${chrt[@]}" "$DXL_SIM" --link "$dir/ttyDXL" --config config/sim/wrist.toml "${pace[@]}" >"$dir/sim.out" 2>"$dir/sim.log" &
     SIM_PID=$!
     local i
     for i in $(seq 100); do grep -q '^link=' "$dir/sim.out" 2>/dev/null && break; sleep 0.05; done
