@@ -298,3 +298,31 @@ fn stop_restores_the_default_mode_or_holds_position_when_configured() {
         assert_eq!((torque, goal, mode_of(&sim)), (want_torque, 0, want_mode), "{name}");
     }
 }
+
+#[test]
+fn unacknowledged_goal_writes_run_and_an_expired_watchdog_still_trips() {
+    let scratch = Scratch::new("noreply");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let text = std::fs::read_to_string(&cfg).unwrap().replace("max_consecutive_errors = 5", "max_consecutive_errors = 40\ngoal_write = \"no_reply\"");
+    std::fs::write(&cfg, text).unwrap();
+    let p = prefix("noreply");
+    let _daemon = start_npidd(&cfg, &p, true);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let sub = ipc.client.state_subscriber("wrist").unwrap();
+    let events = ipc.client.events_subscriber().unwrap();
+    let mut running = Vec::new();
+    assert!(eventually(40 * S, || {
+        running.extend(ipc.states(&sub, 24, S).into_iter().filter(|s| s.run_state == RunState::Running as u8));
+        running.len() >= 72
+    }));
+    assert!(running.iter().filter(|s| s.t_run_s > 1.0).all(|s| s.e_rad.abs() < 5f64.to_radians()), "does not track with Sync Write");
+    // Unplug the device for ~0.4 s: its 100 ms watchdog expires; the bus comes back, but goal
+    // writes are now refused without a reply. The health slot must see it.
+    assert_eq!(sim.ctl("fault 6 silent on"), "ok");
+    std::thread::sleep(Duration::from_millis(400));
+    assert_eq!(sim.ctl("fault 6 silent off"), "ok");
+    let trip = ipc.wait_event(&events, EventKind::GuardTrip, 10 * S).expect("no trip after the watchdog expired");
+    assert_eq!(TripReason::try_from(trip.reason), Ok(TripReason::Watchdog), "{}", trip.detail());
+    assert!(eventually(5 * S, || sim.torque_and_goal(6).0 == 0));
+}

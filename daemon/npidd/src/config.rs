@@ -44,6 +44,19 @@ pub struct BusSection {
     /// Try Fast Sync Read first (falls back to Sync Read when it fails).
     #[serde(default)]
     pub fast_sync_read: bool,
+    /// How Goal Current is written: "ack" waits for the status of a one-joint Write (a refused
+    /// write is seen at once); "no_reply" always uses Sync Write, which saves a round trip per
+    /// cycle (needed at 1 kHz) and checks the Bus Watchdog in the health slot instead.
+    #[serde(default)]
+    pub goal_write: GoalWrite,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GoalWrite {
+    #[default]
+    Ack,
+    NoReply,
 }
 
 fn default_watchdog() -> u32 {

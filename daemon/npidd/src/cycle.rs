@@ -29,6 +29,8 @@ pub enum Fault {
     Temperature { celsius: f64 },
     /// Present Input Voltage outside the limits.
     Voltage { volts: f64 },
+    /// The servo's Bus Watchdog expired (reads -1): goal writes are refused.
+    Watchdog,
     /// A measurement or setpoint was not finite.
     NotFinite,
 }
@@ -73,6 +75,7 @@ pub struct Health {
     pub temperature_c: f64,
     pub input_voltage_v: f64,
     pub hardware_error_status: u8,
+    pub watchdog_expired: bool,
     pub valid: bool,
 }
 
@@ -93,6 +96,8 @@ pub struct Cycle<T> {
     read_buf: Vec<u8>,
     write_buf: Vec<u8>,
     fast_read: bool,
+    /// Wait for the Goal Current write's status (one joint) or not (Sync Write, no reply).
+    pub ack_writes: bool,
     max_consecutive_errors: u32,
     consecutive_errors: u32,
     bus_errors_total: u64,
@@ -111,6 +116,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
             read_buf: vec![0; n * PRESENT_BLOCK.1 as usize],
             write_buf: vec![0; n * 2],
             fast_read,
+            ack_writes: true,
             max_consecutive_errors,
             consecutive_errors: 0,
             bus_errors_total: 0,
@@ -218,6 +224,14 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
             j.health.temperature_c = buf[3 * k + 2] as f64;
             j.health.valid = true;
         }
+        // Unacknowledged goal writes cannot report a refused write: check the watchdog here.
+        if !self.ack_writes {
+            let mut wd = [0u8; 16];
+            self.master.sync_read(addr::BUS_WATCHDOG, 1, &self.ids[..n.min(16)], &mut wd[..n.min(16)]).await?;
+            for (k, j) in self.joints.iter_mut().enumerate().take(16) {
+                j.health.watchdog_expired = wd[k] == 0xFF;
+            }
+        }
         for k in 0..self.joints.len() {
             if self.joints[k].alert {
                 let id = self.joints[k].id;
@@ -238,7 +252,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
         }
         let r = match n {
             0 => Ok(()),
-            1 => self.master.write(self.ids[0], addr::GOAL_CURRENT, &self.write_buf[..2]).await.map(|_| ()),
+            1 if self.ack_writes => self.master.write(self.ids[0], addr::GOAL_CURRENT, &self.write_buf[..2]).await.map(|_| ()),
             _ => self.master.sync_write(addr::GOAL_CURRENT, 2, &self.ids[..n], &self.write_buf[..2 * n]).await,
         };
         if let Err(e) = &r {

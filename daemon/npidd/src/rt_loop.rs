@@ -75,6 +75,7 @@ pub fn trip_reason(f: &Fault) -> (TripReason, f64) {
         Fault::DeviceAlert { hardware_error_status } => (TripReason::DeviceAlert, *hardware_error_status as f64),
         Fault::Temperature { celsius } => (TripReason::TemperatureGuard, *celsius),
         Fault::Voltage { volts } => (TripReason::VoltageGuard, *volts),
+        Fault::Watchdog => (TripReason::Watchdog, -1.0),
         Fault::NotFinite => (TripReason::NotFinite, f64::NAN),
     }
 }
@@ -111,7 +112,8 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             .map(|j| JointSlot::new(j.id, npid::Joint::new(j.controller.to_params())))
             .collect();
         let n = joints.len();
-        let cycle = Cycle::new(master, joints, cfg.bus.fast_sync_read, cfg.bus.max_consecutive_errors);
+        let mut cycle = Cycle::new(master, joints, cfg.bus.fast_sync_read, cfg.bus.max_consecutive_errors);
+        cycle.ack_writes = cfg.bus.goal_write == crate::config::GoalWrite::Ack;
         let period = Period::new(Duration::from_secs_f64(1.0 / cfg.rate_hz)).expect("a validated rate");
         // 10 s without one good cycle: the bus is gone.
         let bus_lost_cycles = (10.0 * cfg.rate_hz).ceil() as u32;
@@ -462,7 +464,9 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             if !h.valid || !j.running || j.fault.is_some() {
                 continue;
             }
-            if h.temperature_c > c.temperature_max_c {
+            if h.watchdog_expired {
+                j.fault = Some(Fault::Watchdog);
+            } else if h.temperature_c > c.temperature_max_c {
                 j.fault = Some(Fault::Temperature { celsius: h.temperature_c });
             } else if h.input_voltage_v < c.voltage_min_v || h.input_voltage_v > c.voltage_max_v {
                 j.fault = Some(Fault::Voltage { volts: h.input_voltage_v });
