@@ -61,6 +61,7 @@ run_cyclictest() { # interval_us loops histfile
 
 # start_daemon RATE_HZ PREFIX DIR: dxl-sim on DIR/ttyDXL (wire-time pacing unless PACE=0) and
 # npidd --run-on-start at RATE_HZ with a private prefix and trip file, as tests/src/lib.rs does.
+# GOAL_WRITE=no_reply writes Goal Current with Sync Write (no status round trip; for 1 kHz).
 # Sets SIM_PID and NPIDD_PID; logs in DIR.
 start_daemon() {
     local rate="$1" prefix="$2" dir="$3" pace=()
@@ -85,6 +86,7 @@ return_delay = 0
 bus_watchdog = 5
 reply_margin_ms = 20.0
 max_consecutive_errors = 5
+goal_write = "${GOAL_WRITE:-ack}"
 
 [loop]
 rate_hz = $rate
