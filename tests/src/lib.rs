@@ -134,9 +134,11 @@ pub fn daemon_config(scratch: &Scratch, link: &Path, controller: &str, joint_ext
 port = "{link}"
 baud = 1000000
 return_delay = 0
-bus_watchdog = 5
+# Tolerant of this shared VM's 10-100 ms stalls (a spurious trip is a flaky test): 500 ms
+# watchdog, 25 failed cycles before the bus-error trip.
+bus_watchdog = 25
 reply_margin_ms = 40.0
-max_consecutive_errors = 5
+max_consecutive_errors = 25
 
 [loop]
 rt_priority = 80

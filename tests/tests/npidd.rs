@@ -304,7 +304,7 @@ fn unacknowledged_goal_writes_run_and_an_expired_watchdog_still_trips() {
     let scratch = Scratch::new("noreply");
     let sim = DxlSim::start(&scratch, &[]);
     let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
-    let text = std::fs::read_to_string(&cfg).unwrap().replace("max_consecutive_errors = 5", "max_consecutive_errors = 40\ngoal_write = \"no_reply\"");
+    let text = std::fs::read_to_string(&cfg).unwrap().replace("max_consecutive_errors = 25", "max_consecutive_errors = 60\ngoal_write = \"no_reply\"");
     std::fs::write(&cfg, text).unwrap();
     let p = prefix("noreply");
     let _daemon = start_npidd(&cfg, &p, true);
@@ -317,10 +317,10 @@ fn unacknowledged_goal_writes_run_and_an_expired_watchdog_still_trips() {
         running.len() >= 72
     }));
     assert!(running.iter().filter(|s| s.t_run_s > 1.0).all(|s| s.e_rad.abs() < 5f64.to_radians()), "does not track with Sync Write");
-    // Unplug the device for ~0.4 s: its 100 ms watchdog expires; the bus comes back, but goal
+    // Unplug the device for ~1.2 s: its 500 ms watchdog expires; the bus comes back, but goal
     // writes are now refused without a reply. The health slot must see it.
     assert_eq!(sim.ctl("fault 6 silent on"), "ok");
-    std::thread::sleep(Duration::from_millis(400));
+    std::thread::sleep(Duration::from_millis(1200));
     assert_eq!(sim.ctl("fault 6 silent off"), "ok");
     let trip = ipc.wait_event(&events, EventKind::GuardTrip, 10 * S).expect("no trip after the watchdog expired");
     assert_eq!(TripReason::try_from(trip.reason), Ok(TripReason::Watchdog), "{}", trip.detail());

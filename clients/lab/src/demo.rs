@@ -149,7 +149,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     std::fs::write(
         &daemon_cfg,
         format!(
-            "# npid demo: config/npidd-sim.toml with a private link, prefix and trip file.\n[bus]\nport = \"{}\"\nbaud = 1000000\nreturn_delay = 0\nbus_watchdog = 5\nreply_margin_ms = 20.0\nmax_consecutive_errors = 5\n\n[loop]\nrt_priority = 80\nmax_consecutive_overruns = 5\n\n[ipc]\nprefix = \"{prefix}\"\n\n[state]\ntrip_file = \"{}\"\n\n[[joint]]\nname = \"wrist\"\nid = 6\nmodel = \"XM430-W350\"\ncontroller = \"{}\"\n",
+            "# npid demo: config/npidd-sim.toml with a private link, prefix and trip file.\n[bus]\nport = \"{}\"\nbaud = 1000000\nreturn_delay = 0\nbus_watchdog = 10\nreply_margin_ms = 20.0\nmax_consecutive_errors = 10\n\n[loop]\nrt_priority = 80\nmax_consecutive_overruns = 5\n\n[ipc]\nprefix = \"{prefix}\"\n\n[state]\ntrip_file = \"{}\"\n\n[[joint]]\nname = \"wrist\"\nid = 6\nmodel = \"XM430-W350\"\ncontroller = \"{}\"\n",
             link.display(),
             scratch.join("trip.json").display(),
             controller.display()
