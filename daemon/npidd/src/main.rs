@@ -222,6 +222,12 @@ fn main() -> ExitCode {
         if SIGNALLED.load(Ordering::Relaxed) {
             health.stop.store(true, Ordering::Relaxed);
         }
+        if ipc_thread.is_finished() && !health.stop.load(Ordering::Relaxed) {
+            // Without its IPC thread nobody can see or command the loop: stop safely.
+            tracing::error!("the IPC thread ended unexpectedly; stopping the control loop");
+            health.stop.store(true, Ordering::Relaxed);
+            code = Some(exit::IPC);
+        }
         if !ready {
             match startup_rx.recv_timeout(Duration::from_millis(10)) {
                 Ok(Startup::Ready(what)) => {
