@@ -98,6 +98,8 @@ pub struct Runner<T> {
     /// The period index at or after which the timing statistics are next handed over (once a
     /// second on the schedule; `>=` so a wake that skips periods cannot miss it).
     next_stats_k: u64,
+    /// Period index of the next health slot.
+    next_health_k: u64,
     /// Consecutive failed cycles after which the bus counts as lost (exit BUS_LOST).
     bus_lost_cycles: u32,
     /// Joint names for event texts (leaked once at startup so formatting borrows nothing).
@@ -132,6 +134,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             event_seq: 0,
             period,
             next_stats_k: 0,
+            next_health_k: 0,
             bus_lost_cycles,
             names: Vec::new(),
         }
@@ -236,6 +239,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
     fn rebase(&mut self) {
         self.period = Period::new(self.period.period()).expect("same period");
         self.next_stats_k = 0;
+        self.next_health_k = 0;
     }
 
     /// One command between cycles.
@@ -394,9 +398,10 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                 true
             };
             let consecutive = self.cycle.end_cycle(report.bus_ok && write_ok);
-            // The low-rate health slot, about once a second, after this cycle's write.
-            let slot = (self.cfg.rate_hz.ceil() as u64).max(1);
-            if tick.k % slot == slot / 2 && report.bus_ok {
+            // The low-rate health slot, about once a second, after this cycle's write (a wake
+            // that skips periods does not skip the slot).
+            if tick.k >= self.next_health_k && report.bus_ok {
+                self.next_health_k = tick.k + (self.cfg.rate_hz.ceil() as u64).max(1);
                 if self.cycle.read_health().await.is_ok() {
                     self.check_health();
                 }

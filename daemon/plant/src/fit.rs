@@ -332,7 +332,7 @@ impl Free {
             Free::StribeckVelocity => p.stribeck_velocity_rad_s = e(1e-4, 10.0),
             Free::Viscous => p.viscous_friction_n_m_s_per_rad = e(1e-7, 10.0),
             Free::Gravity => p.gravity_torque_n_m = e(1e-6, 20.0),
-            Free::GravityDown => p.gravity_down_angle_rad = x.clamp(-6.28, 6.28),
+            Free::GravityDown => p.gravity_down_angle_rad = x.clamp(-std::f64::consts::TAU, std::f64::consts::TAU),
             Free::Deadband => p.current_deadband_a = e(1e-7, 0.5),
             Free::Lag => p.current_lag_s = e(1e-5, 0.1),
         }
