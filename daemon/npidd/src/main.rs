@@ -290,7 +290,17 @@ fn rt_main(cfg: DaemonConfig, ports: RtPorts, trip: Option<ActiveTrip>, run_on_s
         let mut trip = trip;
         let mut found = Vec::new();
         for (k, j) in cfg.joints.iter().enumerate() {
-            match sequence::identify(&mut master, j.id, Some(j.model)).await {
+            // A lost reply is retried; a wrong model or a silent device is refused.
+            let mut found_id = sequence::identify(&mut master, j.id, Some(j.model)).await;
+            for _ in 1..npidd::rt_loop::ATTEMPTS {
+                match &found_id {
+                    Err(e) if matches!(e.kind(), dynamixel::ErrorKind::Timeout | dynamixel::ErrorKind::Corrupt) => {
+                        found_id = sequence::identify(&mut master, j.id, Some(j.model)).await;
+                    }
+                    _ => break,
+                }
+            }
+            match found_id {
                 Ok(id) => {
                     if id.alert {
                         tracing::warn!(joint = %j.name, "hardware error latched (status {:#04x}): runs are blocked until a clear (which reboots the servo)", id.hardware_error_status);

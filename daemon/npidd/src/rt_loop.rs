@@ -28,6 +28,9 @@ use crate::rt::clock::{MonoTime, Period};
 use crate::rt::ring;
 use crate::rt::stats::{CycleSample, StatsRecorder};
 
+/// Tries of the bus sequences (arm, safe state) before giving up.
+pub const ATTEMPTS: usize = 3;
+
 /// Shared with the other threads: atomics only.
 #[derive(Default)]
 pub struct Health {
@@ -180,7 +183,14 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
     pub async fn safe_all(&mut self) -> Result<(), dynamixel::Error> {
         let mut first = Ok(());
         for k in 0..self.cycle.joints.len() {
-            let r = self.safe_joint(k).await;
+            // A lost reply must not leave a joint powered: try again.
+            let mut r = self.safe_joint(k).await;
+            for _ in 1..ATTEMPTS {
+                if r.is_ok() {
+                    break;
+                }
+                r = self.safe_joint(k).await;
+            }
             if first.is_ok() {
                 first = r;
             }
@@ -215,7 +225,20 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         r
     }
 
+    /// Arms every joint; a sequence that fails (a lost or corrupted reply) is run again from
+    /// its start, up to [`ATTEMPTS`] times: every step of it is idempotent.
     async fn arm(&mut self) -> Result<(), String> {
+        let mut last = Ok(());
+        for _ in 0..ATTEMPTS {
+            last = self.arm_once().await;
+            if last.is_ok() {
+                break;
+            }
+        }
+        last
+    }
+
+    async fn arm_once(&mut self) -> Result<(), String> {
         for k in 0..self.cfg.joints.len() {
             let j = &self.cfg.joints[k];
             let (id, precentre) = (j.id, j.precentre);
