@@ -326,3 +326,24 @@ fn unacknowledged_goal_writes_run_and_an_expired_watchdog_still_trips() {
     assert_eq!(TripReason::try_from(trip.reason), Ok(TripReason::Watchdog), "{}", trip.detail());
     assert!(eventually(5 * S, || sim.torque_and_goal(6).0 == 0));
 }
+
+#[test]
+fn stop_disarms_an_armed_joint_and_a_per_run_centre_is_refused() {
+    let scratch = Scratch::new("armstop");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let p = prefix("armstop");
+    let _daemon = start_npidd(&cfg, &p, false);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let r = ipc.request(ControlRequest::new(ControlKind::Arm, 1));
+    assert_eq!((r.ok, r.run_state()), (1, Ok(RunState::Armed)), "{}", r.detail());
+    assert_eq!(sim.torque_and_goal(6), (1, 0), "armed: torque on, goal 0");
+    let r = ipc.request(ControlRequest::new(ControlKind::Stop, 2));
+    assert_eq!((r.ok, r.run_state()), (1, Ok(RunState::Idle)), "{}", r.detail());
+    assert_eq!(sim.torque_and_goal(6), (0, 0));
+    let mut spec = ReferenceSpec::default();
+    spec.center_deg = 150.0;
+    let r = ipc.request(ControlRequest::start_run(3, spec));
+    assert_eq!((r.ok, r.refusal()), (0, Ok(RefusalReason::BadRequest)), "{}", r.detail());
+    assert!(r.detail().contains("centre"), "{}", r.detail());
+}

@@ -135,6 +135,7 @@ async fn closed_loop(cfg: &Config, vb: &VirtualBus<Joint>, model: Model, id: u8,
             wait: Duration::from_secs_f64(st.start_center_wait_sec),
             hold: Duration::from_secs_f64(st.start_center_hold_sec),
             max_travel_rad: st.start_center_max_travel_deg.to_radians(),
+            bus_watchdog: 5,
         };
         sequence::precentre(&mut m, id, &pre, &mut Advance(vb)).await?;
     }

@@ -155,6 +155,9 @@ pub enum Error {
     Device { id: u8, number: ErrorNumber, alert: bool },
     #[error("invalid request: {0}")]
     InvalidRequest(String),
+    /// A bus sequence could not reach its goal (a joint did not settle, or would move too far).
+    #[error("{0}")]
+    NotSettled(String),
 }
 
 impl Error {
@@ -167,7 +170,7 @@ impl Error {
                 ErrorKind::Unexpected
             }
             Error::Device { .. } => ErrorKind::Device,
-            Error::InvalidRequest(_) => ErrorKind::InvalidRequest,
+            Error::InvalidRequest(_) | Error::NotSettled(_) => ErrorKind::InvalidRequest,
         }
     }
     /// The device's error number, if the device answered with one.

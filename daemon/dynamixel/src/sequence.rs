@@ -91,6 +91,9 @@ pub struct Precentre {
     pub hold: Duration,
     /// Refuse to move further than this.
     pub max_travel_rad: f64,
+    /// Bus Watchdog (20 ms units) armed while the joint holds torque in position mode, so a
+    /// master that dies mid-move stops the motor; 0 leaves it off.
+    pub bus_watchdog: u8,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -110,7 +113,7 @@ pub async fn precentre<T: AsyncRead + AsyncWrite + Unpin, P: Pause>(m: &mut Mast
     let start = m.read_i32(id, addr::PRESENT_POSITION).await?.data as f64 * RAD_PER_TICK;
     let target = p.target_rad.rem_euclid(std::f64::consts::TAU);
     if (target - start).abs() > p.max_travel_rad {
-        return Err(Error::InvalidRequest(format!(
+        return Err(Error::NotSettled(format!(
             "pre-centring would move {:.1} deg (from {:.1} to {:.1} deg), more than the {:.1} deg allowed",
             (target - start).abs().to_degrees(),
             start.to_degrees(),
@@ -120,6 +123,10 @@ pub async fn precentre<T: AsyncRead + AsyncWrite + Unpin, P: Pause>(m: &mut Mast
     }
     m.write_i32(id, addr::GOAL_POSITION, (target / RAD_PER_TICK).round() as i32).await?;
     m.write_u8(id, addr::TORQUE_ENABLE, 1).await?;
+    if p.bus_watchdog > 0 {
+        // The polling below (every 20 ms) feeds it.
+        m.write_u8(id, addr::BUS_WATCHDOG, p.bus_watchdog).await?;
+    }
     let step = Duration::from_millis(20);
     let mut elapsed = Duration::ZERO;
     let mut held = Duration::ZERO;
@@ -131,7 +138,7 @@ pub async fn precentre<T: AsyncRead + AsyncWrite + Unpin, P: Pause>(m: &mut Mast
         if (q - target).abs() <= p.tolerance_rad {
             held += step;
             if held >= p.hold {
-                m.write_u8(id, addr::TORQUE_ENABLE, 0).await?;
+                make_safe(m, id).await?;
                 return Ok(PrecentreResult { start_rad: start, final_rad: q, elapsed });
             }
         } else {
@@ -139,7 +146,7 @@ pub async fn precentre<T: AsyncRead + AsyncWrite + Unpin, P: Pause>(m: &mut Mast
         }
     }
     make_safe(m, id).await?;
-    Err(Error::InvalidRequest(format!(
+    Err(Error::NotSettled(format!(
         "pre-centring to {:.2} deg did not settle within {:.1} s (at {:.2} deg, tolerance {:.2} deg)",
         target.to_degrees(),
         p.wait.as_secs_f64(),
@@ -149,16 +156,18 @@ pub async fn precentre<T: AsyncRead + AsyncWrite + Unpin, P: Pause>(m: &mut Mast
 }
 
 /// The safe state: Goal Current 0, torque off, watchdog cleared. Every step is attempted even
-/// when an earlier one fails; the first error is returned.
+/// when an earlier one fails, except that the watchdog is cleared only once the torque is off:
+/// if the torque-off write was lost, the armed watchdog still stops the motor. The first error
+/// is returned.
 pub async fn make_safe<T: AsyncRead + AsyncWrite + Unpin>(m: &mut Master<T>, id: u8) -> Result<()> {
     let a = m.write_i16(id, addr::GOAL_CURRENT, 0).await.map(|_| ());
     let b = m.write_u8(id, addr::TORQUE_ENABLE, 0).await.map(|_| ());
-    let c = m.write_u8(id, addr::BUS_WATCHDOG, 0).await.map(|_| ());
     // A goal write after a watchdog expiry is refused (Data Range Error); torque off is what
     // matters, so that refusal alone is not a failure of the safe state.
     let a = match a {
         Err(Error::Device { number: crate::ErrorNumber::DataRangeError, .. }) => Ok(()),
         other => other,
     };
+    let c = if b.is_ok() { m.write_u8(id, addr::BUS_WATCHDOG, 0).await.map(|_| ()) } else { Ok(()) };
     a.and(b).and(c)
 }

@@ -303,6 +303,16 @@ impl DaemonConfig {
             });
         }
         let rate_hz = joints[0].controller.run.rate;
+        // The watchdog must outlast a period with room for one late cycle, or every goal write
+        // after the first pause is refused.
+        let wd_s = f.bus.bus_watchdog as f64 * 0.020;
+        if f.bus.bus_watchdog > 0 && wd_s < 2.0 / rate_hz {
+            return Err(range(
+                "bus.bus_watchdog",
+                f.bus.bus_watchdog.to_string(),
+                &format!("0 (off) or >= {} (20 ms units: at least two periods of {rate_hz} Hz)", (2.0 / rate_hz / 0.020).ceil()),
+            ));
+        }
         if let Some(j) = joints.iter().find(|j| j.controller.run.rate != rate_hz) {
             return Err(invalid(
                 "loop.rate_hz",
@@ -406,6 +416,14 @@ controller = "headline.toml"
         assert!(e.contains("loop.rt_priority"), "{e}");
         let e = parse(&format!("{BASE}[ipc]\nprefix = \"a/b\"\n")).unwrap_err().to_string();
         assert!(e.contains("ipc.prefix"), "{e}");
+    }
+
+    #[test]
+    fn a_watchdog_shorter_than_two_periods_is_refused() {
+        let e = parse(&BASE.replace("baud = 1000000", "baud = 1000000\nbus_watchdog = 2")).unwrap_err().to_string();
+        assert!(e.contains("bus.bus_watchdog") && e.contains("two periods"), "{e}");
+        parse(&BASE.replace("baud = 1000000", "baud = 1000000\nbus_watchdog = 0")).unwrap();
+        parse(&BASE.replace("baud = 1000000", "baud = 1000000\nbus_watchdog = 5")).unwrap();
     }
 
     #[test]

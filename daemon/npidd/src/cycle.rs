@@ -224,8 +224,9 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
             j.health.temperature_c = buf[3 * k + 2] as f64;
             j.health.valid = true;
         }
-        // Unacknowledged goal writes cannot report a refused write: check the watchdog here.
-        if !self.ack_writes {
+        // Unacknowledged goal writes (no_reply, or a Sync Write to several joints) cannot report
+        // a refused write: check the watchdog here.
+        if !self.ack_writes || n > 1 {
             let mut wd = [0u8; 16];
             self.master.sync_read(addr::BUS_WATCHDOG, 1, &self.ids[..n.min(16)], &mut wd[..n.min(16)]).await?;
             for (k, j) in self.joints.iter_mut().enumerate().take(16) {

@@ -42,8 +42,9 @@ pub struct IpcSetup {
     pub notifier: Notifier,
 }
 
-/// How long a command may take on the RT thread (pre-centring waits seconds).
-const COMMAND_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long a client waits before being told the outcome is unknown (pre-centring several joints
+/// with retries takes tens of seconds). A queued command is never withdrawn.
+const COMMAND_TIMEOUT: Duration = Duration::from_secs(300);
 
 /// Opens the services; the error text says why (e.g. another daemon on the prefix).
 pub fn open(setup: &IpcSetup) -> Result<ipc::Daemon, String> {
@@ -61,6 +62,8 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
     let mut last_beat = Instant::now();
     let mut last_cycles = 0u64;
     let mut timing_seq = 0u64;
+    let mut seen_trip = p.health.trip_seq.load(Ordering::Acquire);
+    let mut seen_clear = p.health.clear_seq.load(Ordering::Acquire);
     let watchdog = Notifier::watchdog_interval().map(|d| d / 2);
     let mut last_watchdog = Instant::now();
     loop {
@@ -73,25 +76,35 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
         }
         while let Some(e) = p.event_rx.pop() {
             if e.kind() == Ok(EventKind::GuardTrip) {
-                let joint = setup.joints.get(e.joint as usize).cloned().unwrap_or_else(|| "all".into());
-                let t = PersistedTrip {
-                    joint,
-                    reason: ipc::TripReason::try_from(e.reason).map_or("unknown".into(), |r| r.name().to_string()),
-                    value: e.value.is_finite().then_some(e.value),
-                    limit: None,
-                    run_id: e.run_id,
-                    at_unix_s: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64()),
-                };
-                if let Err(err) = setup.trip_file.store(&t) {
-                    tracing::error!("cannot persist the trip to {:?}: {err}", setup.trip_file.path());
-                }
-                tracing::warn!(reason = %t.reason, value = e.value, "guard trip: {}", e.detail());
-            } else if e.kind() == Ok(EventKind::TripCleared) {
-                if let Err(err) = setup.trip_file.clear() {
-                    tracing::error!("cannot remove the trip file {:?}: {err}", setup.trip_file.path());
-                }
+                tracing::warn!(value = e.value, "guard trip: {}", e.detail());
             }
             let _ = daemon.events.send_copy(e);
+        }
+        // Trips are persisted from the RT thread's atomics, which cannot be lost like events.
+        let trip_seq = p.health.trip_seq.load(Ordering::Acquire);
+        if trip_seq != seen_trip {
+            seen_trip = trip_seq;
+            let h = &p.health;
+            let joint = h.trip_joint.load(Ordering::Relaxed);
+            let value = f64::from_bits(h.trip_value_bits.load(Ordering::Relaxed));
+            let t = PersistedTrip {
+                joint: setup.joints.get(joint as usize).cloned().unwrap_or_else(|| "all".into()),
+                reason: ipc::TripReason::try_from(h.trip_reason.load(Ordering::Relaxed)).map_or("unknown".into(), |r| r.name().to_string()),
+                value: value.is_finite().then_some(value),
+                limit: None,
+                run_id: h.trip_run_id.load(Ordering::Relaxed),
+                at_unix_s: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64()),
+            };
+            if let Err(err) = setup.trip_file.store(&t) {
+                tracing::error!("cannot persist the trip to {:?}: {err}", setup.trip_file.path());
+            }
+        }
+        let clear_seq = p.health.clear_seq.load(Ordering::Acquire);
+        if clear_seq != seen_clear {
+            seen_clear = clear_seq;
+            if let Err(err) = setup.trip_file.clear() {
+                tracing::error!("cannot remove the trip file {:?}: {err}", setup.trip_file.path());
+            }
         }
         // Replies from the RT thread answer pending requests.
         while let Some(r) = p.reply_rx.pop() {
@@ -101,9 +114,10 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
             }
         }
         let now = Instant::now();
+        let state_now = RunState::try_from(p.health.run_state.load(Ordering::Relaxed)).unwrap_or(RunState::Idle);
         pending.retain(|(_, client_id, since, active)| {
             if now.duration_since(*since) > COMMAND_TIMEOUT {
-                let _ = active.send_copy(ControlResponse::refused(*client_id, RefusalReason::Busy, RunState::Idle, "the control thread did not answer in time"));
+                let _ = active.send_copy(ControlResponse::refused(*client_id, RefusalReason::Busy, state_now, "no answer yet: the outcome is unknown, the command may still run; check the status"));
                 false
             } else {
                 true

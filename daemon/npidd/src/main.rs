@@ -53,7 +53,8 @@ fn install_signals() {
         nix::sys::signal::SaFlags::empty(),
         nix::sys::signal::SigSet::empty(),
     );
-    for sig in [nix::sys::signal::Signal::SIGINT, nix::sys::signal::Signal::SIGTERM] {
+    // SIGHUP (the terminal that started it closed) and SIGQUIT also end in the safe state.
+    for sig in [nix::sys::signal::Signal::SIGINT, nix::sys::signal::Signal::SIGTERM, nix::sys::signal::Signal::SIGHUP, nix::sys::signal::Signal::SIGQUIT] {
         // SAFETY: the handler only stores to an atomic.
         unsafe {
             let _ = nix::sys::signal::sigaction(sig, &action);
@@ -114,6 +115,9 @@ fn main() -> ExitCode {
             return ExitCode::from(exit::CONFIG);
         }
         cfg.ipc.prefix = p;
+    }
+    if cfg.bus.bus_watchdog == 0 {
+        tracing::warn!("bus.bus_watchdog = 0: the servos will NOT stop by themselves if npidd dies or hangs");
     }
     for j in &cfg.joints {
         let want = j.model.spec().current_raw_per_nm();

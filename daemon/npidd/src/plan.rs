@@ -16,6 +16,9 @@ pub struct RunPlan {
     pub duration_s: f64,
     /// The reference comes from the setpoint service.
     pub external: bool,
+    /// Room for the controllers this plan replaces: the RT thread moves them in, and they are
+    /// freed with the plan on the IPC thread (the RT thread neither allocates nor frees).
+    pub retired: Vec<npid::Joint>,
 }
 
 /// A refusal with its reason and text.
@@ -103,7 +106,9 @@ pub fn apply_reference(cfg: &Config, spec: &ReferenceSpec, file: &str) -> Result
         c.reference.step_start_sec = Some(spec.step_time_s);
     }
     if !spec.center_deg.is_nan() {
-        c.startup.start_center_deg = spec.center_deg;
+        // The pre-centring and the envelope are the daemon config's: a per-run centre would
+        // bypass start_center_max_travel_deg. Refused rather than ignored.
+        return Err(Refusal::new(RefusalReason::BadRequest, "a per-run centre is not supported: set startup.start_center_deg in the controller config"));
     }
     // The envelope: the commanded motion must fit inside the position guard.
     let reach = c.reference.amplitude_deg.abs().max(c.reference.step_delta_deg.unwrap_or(0.0).abs());
@@ -130,7 +135,8 @@ pub fn plan_for(configs: &[Config], files: &[String], req: &ControlRequest) -> R
     }
     let duration_s = out[0].run.duration;
     let external = out[0].reference.reference_shape == CfgShape::External;
-    Ok(RunPlan { controllers: out.iter().map(Config::to_params).collect(), configs: out, duration_s, external })
+    let n = out.len();
+    Ok(RunPlan { controllers: out.iter().map(Config::to_params).collect(), configs: out, duration_s, external, retired: Vec::with_capacity(n) })
 }
 
 #[cfg(test)]

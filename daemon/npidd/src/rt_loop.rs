@@ -41,6 +41,15 @@ pub struct Health {
     pub stop: AtomicBool,
     /// Set by the RT thread when it has left its loop.
     pub done: AtomicBool,
+    /// The latest trip, for the IPC thread to persist (not through the lossy event ring):
+    /// fields first, then `trip_seq` is incremented (Release).
+    pub trip_seq: AtomicU64,
+    pub trip_reason: AtomicU8,
+    pub trip_joint: AtomicU8,
+    pub trip_value_bits: AtomicU64,
+    pub trip_run_id: AtomicU64,
+    /// Incremented when a trip is cleared.
+    pub clear_seq: AtomicU64,
 }
 
 /// The RT thread's ends of the rings.
@@ -90,8 +99,8 @@ pub struct Runner<T> {
     pub state: RunState,
     pub trip: Option<ActiveTrip>,
     pub run_id: u64,
-    /// The period index at which the current run started.
-    run_k0: u64,
+    /// The period index at which the current run started (set by its first tick).
+    run_k0: Option<u64>,
     duration_s: f64,
     external: bool,
     plan: Option<Box<RunPlan>>,
@@ -103,6 +112,8 @@ pub struct Runner<T> {
     next_stats_k: u64,
     /// Period index of the next health slot.
     next_health_k: u64,
+    /// The period index of the current tick (skipped periods included).
+    run_k: u64,
     /// Consecutive failed cycles after which the bus counts as lost (exit BUS_LOST).
     bus_lost_cycles: u32,
     /// Joint names for event texts (leaked once at startup so formatting borrows nothing).
@@ -129,7 +140,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             cycle,
             ports,
             run_id: 0,
-            run_k0: 0,
+            run_k0: None,
             duration_s: 0.0,
             external: false,
             plan: None,
@@ -138,6 +149,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             period,
             next_stats_k: 0,
             next_health_k: 0,
+            run_k: 0,
             bus_lost_cycles,
             names: Vec::new(),
         }
@@ -225,36 +237,46 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         r
     }
 
-    /// Arms every joint; a sequence that fails (a lost or corrupted reply) is run again from
-    /// its start, up to [`ATTEMPTS`] times: every step of it is idempotent.
+    /// Arms every joint: first every pre-centring (each with its own watchdog armed while it
+    /// holds torque), then current mode for all joints back to back, so no joint sits armed in
+    /// current mode while another is still moving. A lost or corrupted reply reruns the whole
+    /// sequence (every step is idempotent), up to [`ATTEMPTS`] times; a joint that does not
+    /// settle is not retried.
     async fn arm(&mut self) -> Result<(), String> {
         let mut last = Ok(());
         for _ in 0..ATTEMPTS {
             last = self.arm_once().await;
-            if last.is_ok() {
-                break;
+            match &last {
+                Ok(()) => return Ok(()),
+                Err((e, _)) if matches!(e.kind(), dynamixel::ErrorKind::Timeout | dynamixel::ErrorKind::Corrupt) => continue,
+                Err(_) => break,
             }
         }
-        last
+        last.map_err(|(e, what)| format!("{what}: {e}"))
     }
 
-    async fn arm_once(&mut self) -> Result<(), String> {
+    async fn arm_once(&mut self) -> Result<(), (dynamixel::Error, String)> {
+        let wd = self.cfg.bus.bus_watchdog as u8;
         for k in 0..self.cfg.joints.len() {
             let j = &self.cfg.joints[k];
-            let (id, precentre) = (j.id, j.precentre);
-            let st = j.controller.startup.clone();
-            if precentre && !st.no_set_current_mode {
+            let st = &j.controller.startup;
+            if j.precentre && !st.no_set_current_mode {
                 let p = Precentre {
                     target_rad: st.start_center_deg.to_radians(),
                     tolerance_rad: st.start_center_tol_deg.to_radians(),
                     wait: Duration::from_secs_f64(st.start_center_wait_sec),
                     hold: Duration::from_secs_f64(st.start_center_hold_sec),
                     max_travel_rad: st.start_center_max_travel_deg.to_radians(),
+                    bus_watchdog: wd,
                 };
-                sequence::precentre(&mut self.cycle.master, id, &p, &mut Sleep).await.map_err(|e| format!("joint {}: pre-centring: {e}", self.cfg.joints[k].name))?;
+                let id = j.id;
+                sequence::precentre(&mut self.cycle.master, id, &p, &mut Sleep).await.map_err(|e| (e, format!("joint {}: pre-centring", self.cfg.joints[k].name)))?;
             }
-            let cm = CurrentMode { return_delay: self.cfg.bus.return_delay as u8, bus_watchdog: self.cfg.bus.bus_watchdog as u8 };
-            sequence::enter_current_mode(&mut self.cycle.master, id, cm).await.map_err(|e| format!("joint {}: current mode: {e}", self.cfg.joints[k].name))?;
+        }
+        let cm = CurrentMode { return_delay: self.cfg.bus.return_delay as u8, bus_watchdog: wd };
+        for k in 0..self.cfg.joints.len() {
+            let id = self.cfg.joints[k].id;
+            sequence::enter_current_mode(&mut self.cycle.master, id, cm).await.map_err(|e| (e, format!("joint {}: current mode", self.cfg.joints[k].name)))?;
         }
         Ok(())
     }
@@ -303,6 +325,11 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                 if self.state == RunState::Running {
                     self.end_run(EventKind::RunEnded).await;
                     self.reply(request_id, None);
+                } else if self.state == RunState::Armed {
+                    // Armed holds torque: a stop makes it safe.
+                    let _ = self.safe_all().await;
+                    self.set_state(RunState::Idle);
+                    self.reply(request_id, None);
                 } else {
                     let st = self.state;
                     self.reply(request_id, Some((RefusalReason::NotRunning, format_args!("no run in progress (state {st})"))));
@@ -315,15 +342,26 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                 };
                 if t.reason == TripReason::DeviceAlert {
                     // A latched hardware error needs a servo reboot: the clear is the explicit
-                    // request for it.
-                    for k in 0..self.cycle.joints.len() {
+                    // request for it. Reboot the tripped joint (all when unknown) and check.
+                    let n = self.cycle.joints.len();
+                    let which = if (t.joint as usize) < n { t.joint as usize..t.joint as usize + 1 } else { 0..n };
+                    for k in which.clone() {
                         let id = self.cycle.joints[k].id;
                         let _ = self.cycle.master.reboot(id).await;
                     }
                     tokio::time::sleep(Duration::from_millis(100)).await;
                     self.rebase();
+                    for k in which {
+                        let id = self.cycle.joints[k].id;
+                        match self.cycle.master.read_u8(id, addr::HARDWARE_ERROR_STATUS).await {
+                            Ok(r) if r.data == 0 && !r.alert => {}
+                            Ok(r) => return self.reply(request_id, Some((RefusalReason::HardwareError, format_args!("ID {id} still reports hardware error status {:#04x} after a reboot", r.data)))),
+                            Err(_) => return self.reply(request_id, Some((RefusalReason::BusDown, format_args!("ID {id} did not answer after its reboot")))),
+                        }
+                    }
                 }
                 self.trip = None;
+                self.ports.health.clear_seq.fetch_add(1, Ordering::Release);
                 for j in &mut self.cycle.joints {
                     j.fault = None;
                     j.controller.clear_trip();
@@ -352,8 +390,10 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                 }
             }
         }
-        for (k, j) in self.cycle.joints.iter_mut().enumerate() {
-            j.controller = npid::Joint::new(plan.controllers[k].clone());
+        let mut plan = plan;
+        let RunPlan { controllers, retired, .. } = &mut *plan;
+        for (j, params) in self.cycle.joints.iter_mut().zip(controllers.drain(..)) {
+            retired.push(std::mem::replace(&mut j.controller, npid::Joint::new(params)));
             j.running = true;
             j.fault = None;
             j.goal_register = 0;
@@ -364,7 +404,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             let _ = self.ports.garbage_tx.push(old);
         }
         self.run_id += 1;
-        self.run_k0 = self.period.ticks();
+        self.run_k0 = None;
         self.set_state(RunState::Running);
         let (id, d) = (self.run_id, self.duration_s);
         self.event(EventKind::RunStarted, ipc::ALL_JOINTS, 0, d, format_args!("run {id} for {d} s"));
@@ -373,7 +413,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
 
     /// Seconds since the run started, on the schedule (skipped periods included).
     fn t_run(&self) -> f64 {
-        self.period.ticks().saturating_sub(self.run_k0) as f64 / self.cfg.rate_hz
+        self.run_k.saturating_sub(self.run_k0.unwrap_or(self.run_k)) as f64 / self.cfg.rate_hz
     }
 
     async fn end_run(&mut self, kind: EventKind) {
@@ -387,6 +427,12 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
     async fn trip_now(&mut self, joint: u8, reason: TripReason, value: f64) {
         let _ = self.safe_all().await;
         self.trip = Some(ActiveTrip { joint, reason, value });
+        let h = &self.ports.health;
+        h.trip_reason.store(reason as u8, Ordering::Relaxed);
+        h.trip_joint.store(joint, Ordering::Relaxed);
+        h.trip_value_bits.store(value.to_bits(), Ordering::Relaxed);
+        h.trip_run_id.store(self.run_id, Ordering::Relaxed);
+        h.trip_seq.fetch_add(1, Ordering::Release);
         self.set_state(RunState::Tripped);
         let name = self.names.get(joint as usize).copied().unwrap_or("all");
         self.event(EventKind::GuardTrip, joint, reason as u8, value, format_args!("{reason} on joint {name}: value {value:.6}"));
@@ -405,14 +451,27 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             }
             let tick = self.period.wait_next();
             let running = self.state == RunState::Running;
+            let armed = self.state == RunState::Armed;
+            self.run_k = tick.k;
+            if running && self.run_k0.is_none() {
+                self.run_k0 = Some(tick.k);
+            }
             let report = self.cycle.read().await;
             let t = self.t_run();
             if running && report.bus_ok {
                 self.cycle.step(t);
             }
+            // A second failed read in a row: stop driving on stale measurements (the requests
+            // still feed the servo's watchdog, so it would not stop the motor by itself).
+            let stale = running && !report.bus_ok && report.consecutive_errors >= 2;
+            if stale {
+                for j in self.cycle.joints.iter_mut().filter(|j| j.running) {
+                    j.goal_register = 0;
+                }
+            }
             // Bus time is both transactions: the read (timed by the cycle) and the write.
             let mut bus_ns = report.bus_time.as_nanos() as u64;
-            let write_ok = if running && report.bus_ok {
+            let write_ok = if running && (report.bus_ok || stale) {
                 let w0 = MonoTime::now();
                 let ok = self.cycle.write().await.is_ok();
                 bus_ns += MonoTime::now().saturating_sub(w0);
@@ -426,11 +485,22 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             if tick.k >= self.next_health_k && report.bus_ok {
                 self.next_health_k = tick.k + (self.cfg.rate_hz.ceil() as u64).max(1);
                 if self.cycle.read_health().await.is_ok() {
-                    self.check_health();
+                    self.check_health(armed);
                 }
             }
             let cycle_ns = MonoTime::now().saturating_sub(tick.woke);
 
+            // An armed joint holds torque: its Alert and health faults trip too.
+            if armed {
+                if let Some(k) = self.cycle.joints.iter().position(|j| j.alert) {
+                    let status = self.cycle.joints[k].health.hardware_error_status;
+                    self.cycle.joints[k].fault = Some(Fault::DeviceAlert { hardware_error_status: status });
+                }
+                if let Some((k, f)) = self.cycle.joints.iter().enumerate().find_map(|(k, j)| j.fault.map(|f| (k, f))) {
+                    let (reason, value) = trip_reason(&f);
+                    self.trip_now(k as u8, reason, value).await;
+                }
+            }
             // Trips: a joint's fault, the overrun guard, the run's end.
             if running {
                 if let Some((k, f)) = self.cycle.joints.iter().enumerate().find_map(|(k, j)| j.fault.map(|f| (k, f))) {
@@ -486,10 +556,10 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
     }
 
     /// Health guards: temperature and input voltage against the joint's limits.
-    fn check_health(&mut self) {
+    fn check_health(&mut self, armed: bool) {
         for (k, j) in self.cycle.joints.iter_mut().enumerate() {
             let (h, c) = (j.health, &self.cfg.joints[k]);
-            if !h.valid || !j.running || j.fault.is_some() {
+            if !h.valid || !(j.running || armed) || j.fault.is_some() {
                 continue;
             }
             if h.watchdog_expired {
@@ -507,7 +577,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         let (q, qd) = (sp.setpoint.q_ref_rad, sp.setpoint.qd_ref_rad_s);
         let refuse = |r: &mut Self, why: std::fmt::Arguments<'_>| r.event(EventKind::SetpointRefused, sp.joint, RefusalReason::OutOfEnvelope as u8, q, why);
         if k >= self.cycle.joints.len() {
-            return;
+            return refuse(self, format_args!("joint index {k} does not exist"));
         }
         if self.state != RunState::Running || !self.external {
             return refuse(self, format_args!("no run with an external reference"));
@@ -518,9 +588,17 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         let Some(centre) = self.cycle.joints[k].controller.centre() else {
             return refuse(self, format_args!("no centre yet"));
         };
-        let guard = self.cfg.joints[k].controller.guard.q_abs_guard_deg.unwrap_or(180.0).to_radians();
-        if (q - centre).abs() > guard {
+        let g = &self.cfg.joints[k].controller.guard;
+        let Some(guard_deg) = g.q_abs_guard_deg else {
+            return refuse(self, format_args!("no q_abs_guard_deg configured: external setpoints need an envelope"));
+        };
+        if (q - centre).abs() > guard_deg.to_radians() {
             return refuse(self, format_args!("setpoint {:.3} deg is {:.3} deg from the centre, beyond the guard", q.to_degrees(), (q - centre).to_degrees()));
+        }
+        if let Some(vmax) = g.velocity_abs_max_rad_s {
+            if qd.abs() > vmax {
+                return refuse(self, format_args!("setpoint velocity {qd:.3} rad/s beyond the velocity guard {vmax} rad/s"));
+            }
         }
         if let Reference::External(x) = self.cycle.joints[k].controller.reference_mut() {
             let _ = x.set(q - centre, qd);
