@@ -347,3 +347,30 @@ fn stop_disarms_an_armed_joint_and_a_per_run_centre_is_refused() {
     assert_eq!((r.ok, r.refusal()), (0, Ok(RefusalReason::BadRequest)), "{}", r.detail());
     assert!(r.detail().contains("centre"), "{}", r.detail());
 }
+
+#[test]
+fn sigterm_during_a_pre_centring_stops_it_safely() {
+    let scratch = Scratch::new("sigprecentre");
+    let sim = DxlSim::start(&scratch, &[]);
+    // A pre-centring that holds for 10 s: without an abort, SIGTERM would wait for it.
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "[joint.overrides]\nstartup = { start_center_hold_sec = 10.0, start_center_wait_sec = 15.0 }\n");
+    let p = prefix("sigprecentre");
+    let mut daemon = start_npidd(&cfg, &p, false);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let pp = p.clone();
+    let arm = std::thread::spawn(move || {
+        let ipc = Ipc::connect(&pp, 20 * S);
+        let ctl = ipc.client.control_client().unwrap();
+        ipc.client.request(&ctl, ControlRequest::new(ControlKind::Arm, 1), Duration::from_secs(30))
+    });
+    assert!(eventually(10 * S, || sim.torque_and_goal(6).0 == 1), "the pre-centring never started");
+    let _ = &ipc;
+    let t0 = std::time::Instant::now();
+    daemon.signal(Signal::SIGTERM);
+    let status = daemon.wait_timeout(20 * S).expect("npidd did not exit");
+    let took = t0.elapsed();
+    assert_eq!(status.code(), Some(0));
+    assert!(took < 5 * S, "SIGTERM waited {took:?} for the pre-centring");
+    assert_eq!(sim.torque_and_goal(6), (0, 0));
+    let _ = arm.join();
+}

@@ -15,16 +15,29 @@ use crate::master::Master;
 use crate::units::RAD_PER_TICK;
 
 /// How a sequence waits: real time (`tokio::time::sleep`) or virtual time (advance the plant).
+/// `false` asks the sequence to abandon (a stop was requested): it makes the joint safe and
+/// returns an error.
 pub trait Pause {
-    fn pause(&mut self, d: Duration) -> impl Future<Output = ()>;
+    fn pause(&mut self, d: Duration) -> impl Future<Output = bool>;
 }
 
 /// Real time.
 pub struct Sleep;
 
 impl Pause for Sleep {
-    async fn pause(&mut self, d: Duration) {
-        tokio::time::sleep(d).await
+    async fn pause(&mut self, d: Duration) -> bool {
+        tokio::time::sleep(d).await;
+        true
+    }
+}
+
+/// Real time, abandoned as soon as `stop` is set (a signal during a pre-centring).
+pub struct SleepUnless<'a>(pub &'a std::sync::atomic::AtomicBool);
+
+impl Pause for SleepUnless<'_> {
+    async fn pause(&mut self, d: Duration) -> bool {
+        tokio::time::sleep(d).await;
+        !self.0.load(std::sync::atomic::Ordering::Relaxed)
     }
 }
 
@@ -132,7 +145,10 @@ pub async fn precentre<T: AsyncRead + AsyncWrite + Unpin, P: Pause>(m: &mut Mast
     let mut held = Duration::ZERO;
     let mut q = start;
     while elapsed < p.wait {
-        pause.pause(step).await;
+        if !pause.pause(step).await {
+            make_safe(m, id).await?;
+            return Err(Error::NotSettled("pre-centring abandoned: a stop was requested".into()));
+        }
         elapsed += step;
         q = m.read_i32(id, addr::PRESENT_POSITION).await?.data as f64 * RAD_PER_TICK;
         if (q - target).abs() <= p.tolerance_rad {

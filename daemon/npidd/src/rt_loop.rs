@@ -14,7 +14,7 @@ use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncWrite};
 
 use dynamixel::control_table::addr;
-use dynamixel::sequence::{self, CurrentMode, Precentre, Sleep};
+use dynamixel::sequence::{self, CurrentMode, Precentre, SleepUnless};
 use dynamixel::Master;
 use ipc::{ControlResponse, Event, EventKind, RefusalReason, RunState, TextWriter, TripReason};
 use npid::guard::TripReason as GuardReason;
@@ -270,7 +270,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                     bus_watchdog: wd,
                 };
                 let id = j.id;
-                sequence::precentre(&mut self.cycle.master, id, &p, &mut Sleep).await.map_err(|e| (e, format!("joint {}: pre-centring", self.cfg.joints[k].name)))?;
+                sequence::precentre(&mut self.cycle.master, id, &p, &mut SleepUnless(&self.ports.health.stop)).await.map_err(|e| (e, format!("joint {}: pre-centring", self.cfg.joints[k].name)))?;
             }
         }
         let cm = CurrentMode { return_delay: self.cfg.bus.return_delay as u8, bus_watchdog: wd };

@@ -112,7 +112,8 @@ impl<A: Actuator> AsyncRead for VirtualPort<A> {
 pub struct Advance<'a, A>(pub &'a VirtualBus<A>);
 
 impl<A: Actuator> dynamixel::sequence::Pause for Advance<'_, A> {
-    async fn pause(&mut self, d: std::time::Duration) {
+    async fn pause(&mut self, d: std::time::Duration) -> bool {
         self.0.advance(d.as_secs_f64());
+        true
     }
 }
