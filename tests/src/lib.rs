@@ -240,3 +240,95 @@ pub fn eventually(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
     }
     f()
 }
+
+/// A child whose stdout lines are collected, for tests that wait for what a process reports.
+/// Dropped: SIGTERM, up to 3 s to exit, then SIGKILL.
+pub struct Piped {
+    pub child: Child,
+    lines: std::sync::mpsc::Receiver<(String, Instant)>,
+    /// Lines read but not yet matched by [`Piped::expect`], with their arrival times.
+    pending: Vec<(String, Instant)>,
+    /// Every line so far, for failure messages.
+    pub seen: Vec<String>,
+}
+
+impl Piped {
+    /// Spawns `cmd` with stdout piped (stderr inherited unless the caller set it).
+    pub fn spawn(cmd: &mut Command) -> Piped {
+        let mut child = cmd.stdout(Stdio::piped()).spawn().unwrap_or_else(|e| panic!("spawn {cmd:?}: {e}"));
+        let out = child.stdout.take().unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send((line, Instant::now())).is_err() {
+                    break;
+                }
+            }
+        });
+        Piped { child, lines: rx, pending: Vec::new(), seen: Vec::new() }
+    }
+
+    /// The first line (earlier unmatched ones first) containing `pat`, and when it arrived;
+    /// `None` after `within`.
+    pub fn try_expect(&mut self, pat: &str, within: Duration) -> Option<(String, Instant)> {
+        if let Some(i) = self.pending.iter().position(|(l, _)| l.contains(pat)) {
+            return Some(self.pending.remove(i));
+        }
+        let end = Instant::now() + within;
+        loop {
+            let left = end.checked_duration_since(Instant::now())?;
+            let (l, at) = self.lines.recv_timeout(left).ok()?;
+            self.seen.push(l.clone());
+            if l.contains(pat) {
+                return Some((l, at));
+            }
+            self.pending.push((l, at));
+        }
+    }
+
+    /// Like [`Piped::try_expect`], panicking with everything seen when the line does not come.
+    pub fn expect(&mut self, pat: &str, within: Duration) -> (String, Instant) {
+        match self.try_expect(pat, within) {
+            Some(x) => x,
+            None => panic!("no line with {pat:?} within {within:?}; saw:\n{}", self.seen.join("\n")),
+        }
+    }
+
+    /// Forgets the lines not matched so far: later expectations see only new lines.
+    pub fn forget(&mut self) {
+        while let Ok(l) = self.lines.try_recv() {
+            self.seen.push(l.0);
+        }
+        self.pending.clear();
+    }
+
+    pub fn signal(&self, sig: nix::sys::signal::Signal) {
+        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.child.id() as i32), sig);
+    }
+
+    /// Waits for the exit at most `timeout`.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                return Some(s);
+            }
+            if Instant::now() > end {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Piped {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.signal(nix::sys::signal::Signal::SIGTERM);
+            if self.wait_timeout(Duration::from_secs(3)).is_none() {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+            }
+        }
+    }
+}

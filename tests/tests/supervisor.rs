@@ -2,9 +2,7 @@
 //! stops the run; kill -9 of npidd is detected, the servo's Bus Watchdog stops the joint, and
 //! the supervisor takes the bus and leaves the actuator torque-off.
 
-use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
-use std::sync::mpsc;
 use std::time::Duration;
 
 use ipc::{EventKind, RunState};
@@ -13,38 +11,8 @@ use system_tests::*;
 
 const S: Duration = Duration::from_secs(1);
 
-fn supervisor(cfg: &std::path::Path, prefix: &str, extra: &[&str]) -> (Proc, mpsc::Receiver<String>) {
-    let mut child = Command::new(bin("npid-supervisor"))
-        .arg("--config")
-        .arg(cfg)
-        .args(["--ipc-prefix", prefix])
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let out = child.stdout.take().unwrap();
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(out).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
-    (Proc(child), rx)
-}
-
-fn wait_line(rx: &mpsc::Receiver<String>, what: &str, timeout: Duration) -> Option<String> {
-    let end = std::time::Instant::now() + timeout;
-    while let Some(left) = end.checked_duration_since(std::time::Instant::now()) {
-        match rx.recv_timeout(left) {
-            Ok(l) if l.contains(what) => return Some(l),
-            Ok(_) => {}
-            Err(_) => return None,
-        }
-    }
-    None
+fn supervisor(cfg: &std::path::Path, prefix: &str, extra: &[&str]) -> Piped {
+    Piped::spawn(Command::new(bin("npid-supervisor")).arg("--config").arg(cfg).args(["--ipc-prefix", prefix]).args(extra).stderr(Stdio::inherit()))
 }
 
 #[test]
@@ -57,8 +25,8 @@ fn a_supervisor_breach_stops_the_run() {
     let ipc = Ipc::connect(&p, 20 * S);
     let events = ipc.client.events_subscriber().unwrap();
     // The supervisor's envelope is tighter than the daemon's 35 deg: the 10 deg sine leaves it.
-    let (_sup, lines) = supervisor(&cfg, &p, &["--q-abs-guard-deg", "2.0", "--stale-periods", "48"]);
-    let breach = wait_line(&lines, "breach joint=", 40 * S).expect("no breach reported");
+    let mut sup = supervisor(&cfg, &p, &["--q-abs-guard-deg", "2.0", "--stale-periods", "48"]);
+    let (breach, _) = sup.expect("breach joint=", 40 * S);
     assert!(breach.contains("position") || breach.contains("Position"), "{breach}");
     let ended = ipc.wait_event(&events, EventKind::RunEnded, 20 * S).expect("the run did not end");
     let _ = ended;
@@ -81,14 +49,14 @@ fn kill_9_of_npidd_watchdog_stops_the_joint_and_the_supervisor_makes_it_safe() {
         eventually(40 * S, || ipc.states(&sub, 1, S).iter().any(|s| s.run_state == RunState::Running as u8)),
         "never running"
     );
-    let (_sup, lines) = supervisor(&cfg, &p, &["--stale-periods", "48"]);
-    wait_line(&lines, "alive", 10 * S).expect("the supervisor never saw the daemon alive");
+    let mut sup = supervisor(&cfg, &p, &["--stale-periods", "48"]);
+    sup.expect("daemon alive", 10 * S);
     assert_eq!(sim.torque_and_goal(6).0, 1);
     daemon.signal(Signal::SIGKILL);
     // The servo's own watchdog (100 ms) stops the motor; the supervisor reports and takes over.
-    let dead = wait_line(&lines, "dead", 10 * S).expect("the supervisor did not report the dead daemon");
+    let (dead, _) = sup.expect("daemon dead", 10 * S);
     assert!(dead.contains("daemon dead"), "{dead}");
-    let taken = wait_line(&lines, "takeover", 15 * S).expect("no takeover");
+    let (taken, _) = sup.expect("takeover port=", 15 * S);
     assert!(taken.contains("result=ok"), "{taken}");
     assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)), "the actuator was not left safe: {:?}", sim.torque_and_goal(6));
 }

@@ -5,11 +5,12 @@
 //! `cargo build --workspace --all-targets` first); it is looked up beside the logger binary as
 //! `<target>/<profile>/examples/fake_daemon`, or at `$NPID_IPC_FAKE`.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::{channel, Receiver};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
+
+use nix::sys::signal::Signal;
+use system_tests::Piped;
 
 use runlog::COMPANION_COLUMNS;
 use serde_json::Value;
@@ -42,85 +43,13 @@ fn prefix(name: &str) -> String {
     format!("lgt{}-{name}", std::process::id())
 }
 
-/// A child that is stopped (SIGTERM, then SIGKILL) when dropped.
-struct Proc {
-    child: Child,
-    lines: Receiver<String>,
-    seen: Vec<String>,
+fn logger(prefix: &str, out: &Path) -> Piped {
+    Piped::spawn(Command::new(logger_bin()).args(["--ipc-prefix", prefix, "--out"]).arg(out))
 }
 
-impl Proc {
-    fn spawn(cmd: &mut Command) -> Proc {
-        let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn().expect("spawn");
-        let out = child.stdout.take().unwrap();
-        let (tx, rx) = channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
-        Proc { child, lines: rx, seen: Vec::new() }
-    }
-
-    /// Waits for a stdout line starting with `start`; returns it.
-    fn wait_line(&mut self, start: &str, timeout: Duration) -> String {
-        let t0 = Instant::now();
-        loop {
-            if let Some(l) = self.seen.iter().position(|l| l.starts_with(start)) {
-                return self.seen.remove(l);
-            }
-            let left = timeout.checked_sub(t0.elapsed()).unwrap_or_else(|| panic!("no line `{start}...` within {timeout:?}; seen {:?}", self.seen));
-            match self.lines.recv_timeout(left) {
-                Ok(l) => self.seen.push(l),
-                Err(_) => panic!("no line `{start}...` within {timeout:?}; seen {:?}", self.seen),
-            }
-        }
-    }
-
-    fn signal(&self, sig: i32) {
-        unsafe {
-            libc::kill(self.child.id() as i32, sig);
-        }
-    }
-
-    fn wait_exit(&mut self, timeout: Duration) -> std::process::ExitStatus {
-        let t0 = Instant::now();
-        loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                return s;
-            }
-            assert!(t0.elapsed() < timeout, "process did not exit within {timeout:?}");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            self.signal(libc::SIGTERM);
-            let t0 = Instant::now();
-            while t0.elapsed() < Duration::from_secs(3) {
-                if let Ok(Some(_)) = self.child.try_wait() {
-                    return;
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
-fn logger(prefix: &str, out: &Path) -> Proc {
-    Proc::spawn(Command::new(logger_bin()).args(["--ipc-prefix", prefix, "--out"]).arg(out))
-}
-
-fn fake(prefix: &str, args: &[&str]) -> Proc {
-    let mut p = Proc::spawn(Command::new(fake_bin()).args(["--prefix", prefix]).args(args));
-    p.wait_line("ready", Duration::from_secs(20));
+fn fake(prefix: &str, args: &[&str]) -> Piped {
+    let mut p = Piped::spawn(Command::new(fake_bin()).args(["--prefix", prefix]).args(args));
+    p.expect("ready", Duration::from_secs(20));
     p
 }
 
@@ -171,14 +100,14 @@ fn records_whole_runs_without_gaps() {
     let _fk = fake(&p, &["--idle", "0.6", "--run-length", "1.5", "--runs", "2"]);
     let mut dirs = Vec::new();
     for run in 1..=2 {
-        let l = lg.wait_line("run-finished", Duration::from_secs(20));
+        let l = lg.expect("run-finished", Duration::from_secs(20)).0;
         assert_eq!(field(&l, "run_id"), run.to_string(), "{l}");
         assert_eq!(field(&l, "lost"), "0", "{l}");
         assert_eq!(field(&l, "complete"), "true", "{l}");
         dirs.push(PathBuf::from(field(&l, "dir")));
     }
-    lg.signal(libc::SIGTERM);
-    assert!(lg.wait_exit(Duration::from_secs(10)).success());
+    lg.signal(Signal::SIGTERM);
+    assert!(lg.wait_timeout(Duration::from_secs(10)).expect("did not exit").success());
     for (k, dir) in dirs.iter().enumerate() {
         let name = dir.file_name().unwrap().to_string_lossy().to_string();
         assert!(name.ends_with(&format!("-r{}", k + 1)) && name.len() == "yyyymmdd-hhmmss-r1".len(), "{name}");
@@ -233,7 +162,7 @@ fn a_gap_in_the_stream_is_reported_exactly() {
     let mut lg = logger(&p, &out);
     // Run 1 covers about seq 51..=251 at 100 Hz: three seqs are never published.
     let _fk = fake(&p, &["--idle", "0.5", "--run-length", "2", "--runs", "1", "--skip-seq", "90", "--skip-seq", "91", "--skip-seq", "150"]);
-    let l = lg.wait_line("run-finished", Duration::from_secs(20));
+    let l = lg.expect("run-finished", Duration::from_secs(20)).0;
     assert_eq!(field(&l, "lost"), "3", "{l}");
     let dir = PathBuf::from(field(&l, "dir"));
     let j = summary(&dir);
@@ -255,11 +184,11 @@ fn sigterm_mid_run_writes_incomplete_files_and_exits_0() {
     let out = out_dir("term");
     let mut lg = logger(&p, &out);
     let _fk = fake(&p, &["--idle", "0.3"]);
-    let l = lg.wait_line("run-started", Duration::from_secs(20));
+    let l = lg.expect("run-started", Duration::from_secs(20)).0;
     let dir = PathBuf::from(field(&l, "dir"));
     std::thread::sleep(Duration::from_millis(1500));
-    lg.signal(libc::SIGTERM);
-    assert!(lg.wait_exit(Duration::from_secs(10)).success(), "npid-logger must exit 0 on SIGTERM");
+    lg.signal(Signal::SIGTERM);
+    assert!(lg.wait_timeout(Duration::from_secs(10)).expect("did not exit").success(), "npid-logger must exit 0 on SIGTERM");
     let j = summary(&dir);
     assert_eq!(j["complete"], false);
     assert_eq!(j["end"]["cause"], "signal");
@@ -277,11 +206,11 @@ fn kill_9_mid_run_leaves_a_csv_whose_complete_lines_parse() {
     let out = out_dir("kill");
     let mut lg = logger(&p, &out);
     let _fk = fake(&p, &["--idle", "0.3"]);
-    let l = lg.wait_line("run-started", Duration::from_secs(20));
+    let l = lg.expect("run-started", Duration::from_secs(20)).0;
     let dir = PathBuf::from(field(&l, "dir"));
     std::thread::sleep(Duration::from_millis(2500));
-    lg.signal(libc::SIGKILL);
-    lg.wait_exit(Duration::from_secs(10));
+    lg.signal(Signal::SIGKILL);
+    lg.wait_timeout(Duration::from_secs(10)).expect("did not exit");
     let log = read_csv(&dir.join("samples.csv"));
     for c in COMPANION_COLUMNS {
         assert!(log.columns.iter().any(|h| h == c), "{c}");

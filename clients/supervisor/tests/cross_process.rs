@@ -5,8 +5,8 @@
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::{channel, Receiver};
+use std::process::Command;
+use system_tests::Piped;
 use std::time::{Duration, Instant};
 
 use dynamixel::control_table::addr;
@@ -25,66 +25,19 @@ fn tool(rel: &str) -> PathBuf {
     p
 }
 
-struct Proc {
-    child: Child,
-    lines: Receiver<String>,
-    seen: Vec<String>,
-}
-
-impl Proc {
-    fn spawn(cmd: &mut Command) -> Proc {
-        let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
-        let out = child.stdout.take().unwrap();
-        let (tx, rx) = channel();
-        std::thread::spawn(move || {
-            for l in BufReader::new(out).lines() {
-                let Ok(l) = l else { break };
-                if tx.send(l).is_err() {
-                    break;
-                }
-            }
-        });
-        Proc { child, lines: rx, seen: Vec::new() }
-    }
-    /// Waits for a line containing `pat`; returns it and when it arrived.
-    fn expect(&mut self, pat: &str, within: Duration) -> (String, Instant) {
-        let end = Instant::now() + within;
-        loop {
-            let left = end.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok(l) => {
-                    let at = Instant::now();
-                    self.seen.push(l.clone());
-                    if l.contains(pat) {
-                        return (l, at);
-                    }
-                }
-                Err(_) => panic!("no line with {pat:?} within {within:?}; saw:\n{}", self.seen.join("\n")),
-            }
-        }
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 fn prefix(name: &str) -> String {
     format!("suptest-{name}-{}", std::process::id())
 }
 
-fn fake(prefix: &str, extra: &[&str]) -> Proc {
-    let mut p = Proc::spawn(Command::new(tool("examples/fake_daemon")).args(["--prefix", prefix, "--rate", "100"]).args(extra));
+fn fake(prefix: &str, extra: &[&str]) -> Piped {
+    let mut p = Piped::spawn(Command::new(tool("examples/fake_daemon")).args(["--prefix", prefix, "--rate", "100"]).args(extra));
     p.expect("ready", Duration::from_secs(20));
     p
 }
 
-fn supervisor(prefix: &str, extra: &[&str]) -> Proc {
+fn supervisor(prefix: &str, extra: &[&str]) -> Piped {
     let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/npidd-sim.toml");
-    let mut p = Proc::spawn(Command::new(env!("CARGO_BIN_EXE_npid-supervisor")).args(["--config", cfg, "--ipc-prefix", prefix, "--rate-hz", "100"])
+    let mut p = Piped::spawn(Command::new(env!("CARGO_BIN_EXE_npid-supervisor")).args(["--config", cfg, "--ipc-prefix", prefix, "--rate-hz", "100"])
         // A shared 2-core machine: the fake daemon's 100 Hz jitters by tens of ms under load.
         .args(if extra.contains(&"--stale-periods") { &[][..] } else { &["--stale-periods", "20"][..] }).args(extra));
     p.expect("ready", Duration::from_secs(20));
@@ -107,7 +60,7 @@ fn kill_9_of_the_daemon_is_reported_and_the_bus_is_made_safe() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let link = dir.join("ttyDXL");
-    let mut sim = Proc::spawn(Command::new(tool("dxl-sim")).arg("--link").arg(&link).args(["--id", "6", "--model", "XM430-W350", "--baud", "1000000"]));
+    let mut sim = Piped::spawn(Command::new(tool("dxl-sim")).arg("--link").arg(&link).args(["--id", "6", "--model", "XM430-W350", "--baud", "1000000"]));
     sim.expect("link=", Duration::from_secs(20));
 
     // Torque on with a nonzero goal current, through our master, then close the port.
@@ -139,6 +92,7 @@ fn kill_9_of_the_daemon_is_reported_and_the_bus_is_made_safe() {
     assert_eq!(ctl(&link, "get 6 102 2"), "ok 0000", "Goal Current");
 
     // A restarted daemon is noticed.
+    sup.forget();
     let _daemon2 = fake(&p, &[]);
     sup.expect("daemon alive", Duration::from_secs(10));
     drop(sim);
