@@ -22,7 +22,11 @@ pub fn bin_dir() -> PathBuf {
 
 pub fn bin(name: &str) -> PathBuf {
     let p = bin_dir().join(name);
-    assert!(p.exists(), "{} is not built: run `cargo build --workspace --all-targets` (ops/test does)", p.display());
+    assert!(
+        p.exists(),
+        "{} is not built: run `cargo build --workspace --all-targets` (ops/test does)",
+        p.display()
+    );
     p
 }
 
@@ -128,7 +132,12 @@ impl DxlSim {
 
 /// Writes a daemon config for the test: the given controller config (absolute path), the
 /// test's link, prefix and trip file, plus extra TOML appended to the joint table.
-pub fn daemon_config(scratch: &Scratch, link: &Path, controller: &str, joint_extra: &str) -> PathBuf {
+pub fn daemon_config(
+    scratch: &Scratch,
+    link: &Path,
+    controller: &str,
+    joint_extra: &str,
+) -> PathBuf {
     let text = format!(
         r#"[bus]
 port = "{link}"
@@ -202,7 +211,12 @@ impl Ipc {
     }
 
     /// Collects state samples until `n` arrived or `timeout`.
-    pub fn states(&self, sub: &ipc::StateSubscriber, n: usize, timeout: Duration) -> Vec<ipc::State> {
+    pub fn states(
+        &self,
+        sub: &ipc::StateSubscriber,
+        n: usize,
+        timeout: Duration,
+    ) -> Vec<ipc::State> {
         let end = Instant::now() + timeout;
         let mut v = Vec::new();
         while v.len() < n && Instant::now() < end {
@@ -215,7 +229,12 @@ impl Ipc {
     }
 
     /// Waits for an event of `kind`.
-    pub fn wait_event(&self, sub: &ipc::EventSubscriber, kind: ipc::EventKind, timeout: Duration) -> Option<ipc::Event> {
+    pub fn wait_event(
+        &self,
+        sub: &ipc::EventSubscriber,
+        kind: ipc::EventKind,
+        timeout: Duration,
+    ) -> Option<ipc::Event> {
         let end = Instant::now() + timeout;
         while Instant::now() < end {
             while let Ok(Some(e)) = sub.receive() {
@@ -255,7 +274,8 @@ pub struct Piped {
 impl Piped {
     /// Spawns `cmd` with stdout piped (stderr inherited unless the caller set it).
     pub fn spawn(cmd: &mut Command) -> Piped {
-        let mut child = cmd.stdout(Stdio::piped()).spawn().unwrap_or_else(|e| panic!("spawn {cmd:?}: {e}"));
+        let mut child =
+            cmd.stdout(Stdio::piped()).spawn().unwrap_or_else(|e| panic!("spawn {cmd:?}: {e}"));
         let out = child.stdout.take().unwrap();
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
@@ -290,7 +310,9 @@ impl Piped {
     pub fn expect(&mut self, pat: &str, within: Duration) -> (String, Instant) {
         match self.try_expect(pat, within) {
             Some(x) => x,
-            None => panic!("no line with {pat:?} within {within:?}; saw:\n{}", self.seen.join("\n")),
+            None => {
+                panic!("no line with {pat:?} within {within:?}; saw:\n{}", self.seen.join("\n"))
+            }
         }
     }
 

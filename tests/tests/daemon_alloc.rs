@@ -56,7 +56,12 @@ fn steady_state_cycles_do_not_allocate() {
     let cfg = DaemonConfig::parse(&text, &scratch.path("npidd.toml")).unwrap();
     let configs: Vec<_> = cfg.joints.iter().map(|j| j.controller.clone()).collect();
     let files = vec!["headline".to_string()];
-    let plan = npidd::plan::plan_for(&configs, &files, &ControlRequest::start_run(0, ReferenceSpec::default())).unwrap();
+    let plan = npidd::plan::plan_for(
+        &configs,
+        &files,
+        &ControlRequest::start_run(0, ReferenceSpec::default()),
+    )
+    .unwrap();
 
     let (state_tx, mut state_rx) = ring::channel(4096);
     let (event_tx, mut event_rx) = ring::channel(256);
@@ -66,7 +71,16 @@ fn steady_state_cycles_do_not_allocate() {
     let (garbage_tx, _garbage_rx) = rtrb::RingBuffer::new(4);
     let (rec, mut reader) = stats::channel(stats::StatsConfig::default()).unwrap();
     let health = Arc::new(Health::default());
-    let ports = RtPorts { state_tx, event_tx, reply_tx, setpoint_rx, cmd_rx, garbage_tx, stats: rec, health: Arc::clone(&health) };
+    let ports = RtPorts {
+        state_tx,
+        event_tx,
+        reply_tx,
+        setpoint_rx,
+        cmd_rx,
+        garbage_tx,
+        stats: rec,
+        health: Arc::clone(&health),
+    };
     let port = sim.link.display().to_string();
     let rt = std::thread::spawn(move || {
         let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
@@ -86,7 +100,10 @@ fn steady_state_cycles_do_not_allocate() {
             std::thread::sleep(Duration::from_millis(5));
         }
     };
-    let drain = |states: &mut u64, state_rx: &mut ring::Consumer<_>, event_rx: &mut ring::Consumer<_>, reader: &mut stats::StatsReader| {
+    let drain = |states: &mut u64,
+                 state_rx: &mut ring::Consumer<_>,
+                 event_rx: &mut ring::Consumer<_>,
+                 reader: &mut stats::StatsReader| {
         while let Some(_s) = state_rx.pop() {
             *states += 1;
         }
@@ -106,6 +123,12 @@ fn steady_state_cycles_do_not_allocate() {
     health.stop.store(true, Ordering::Relaxed);
     assert_eq!(rt.join().unwrap(), npidd::exit::OK);
     assert!(c1 - c0 >= 150);
-    assert_eq!(after - before, 0, "{} allocations in {} steady-state cycles", after - before, c1 - c0);
+    assert_eq!(
+        after - before,
+        0,
+        "{} allocations in {} steady-state cycles",
+        after - before,
+        c1 - c0
+    );
     assert!(states >= 200);
 }

@@ -3,7 +3,10 @@
 use std::process::Command;
 use std::time::Duration;
 
-use ipc::{ControlKind, ControlRequest, EventKind, ParamKey, RefusalReason, ReferenceSpec, RunState, TripReason};
+use ipc::{
+    ControlKind, ControlRequest, EventKind, ParamKey, ReferenceSpec, RefusalReason, RunState,
+    TripReason,
+};
 use nix::sys::signal::Signal;
 use system_tests::*;
 
@@ -39,7 +42,11 @@ fn a_run_reaches_running_streams_in_order_and_tracks_then_sigterm_leaves_it_safe
     let rate = (running.len() - 1) as f64 / span;
     assert!((15.0..=30.0).contains(&rate), "rate {rate:.1} Hz");
     // Tracking: after the first second the error stays within a few degrees.
-    let worst = running.iter().filter(|s| s.t_run_s > 1.0).map(|s| s.e_rad.abs().to_degrees()).fold(0.0, f64::max);
+    let worst = running
+        .iter()
+        .filter(|s| s.t_run_s > 1.0)
+        .map(|s| s.e_rad.abs().to_degrees())
+        .fold(0.0, f64::max);
     assert!(worst < 5.0, "max |e| {worst:.2} deg");
     assert!(running.iter().all(|s| s.run_id == running[0].run_id && s.run_id > 0));
     assert_eq!(sim.torque_and_goal(6).0, 1, "torque must be on while running");
@@ -104,7 +111,12 @@ fn a_guard_trip_makes_it_safe_publishes_the_reason_persists_and_refuses_runs_unt
     assert_eq!(r.ok, 1, "{}", r.detail());
     let trip = ipc.wait_event(&events, EventKind::GuardTrip, 60 * S);
     let trip = trip.expect("no guard trip");
-    assert_eq!(TripReason::try_from(trip.reason), Ok(TripReason::PositionGuard), "{}", trip.detail());
+    assert_eq!(
+        TripReason::try_from(trip.reason),
+        Ok(TripReason::PositionGuard),
+        "{}",
+        trip.detail()
+    );
     assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)), "tripped but not safe");
     // Refused until cleared; the trip is persisted.
     let r = ipc.request(ControlRequest::start_run(3, ReferenceSpec::default()));
@@ -120,7 +132,10 @@ fn a_guard_trip_makes_it_safe_publishes_the_reason_persists_and_refuses_runs_unt
     let r = ipc.request(ControlRequest::new(ControlKind::ClearTrip, 5));
     assert_eq!(r.ok, 1, "{}", r.detail());
     assert_eq!(r.run_state(), Ok(RunState::Idle));
-    assert!(eventually(5 * S, || !scratch.path("trip.json").exists()), "clear did not remove the trip file");
+    assert!(
+        eventually(5 * S, || !scratch.path("trip.json").exists()),
+        "clear did not remove the trip file"
+    );
 }
 
 #[test]
@@ -136,7 +151,8 @@ fn a_silent_bus_trips() {
     assert_eq!(r.ok, 1, "{}", r.detail());
     std::thread::sleep(S);
     assert_eq!(sim.ctl("fault 6 silent on"), "ok");
-    let trip = ipc.wait_event(&events, EventKind::GuardTrip, 20 * S).expect("no trip on a silent bus");
+    let trip =
+        ipc.wait_event(&events, EventKind::GuardTrip, 20 * S).expect("no trip on a silent bus");
     assert_eq!(TripReason::try_from(trip.reason), Ok(TripReason::BusErrors), "{}", trip.detail());
     // The device's own watchdog stopped the motor meanwhile.
     let state = sim.ctl("state 6");
@@ -182,7 +198,11 @@ fn a_bad_config_exits_2_naming_the_key() {
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bus.bus_watchdog"), "{err}");
-    let out = Command::new(bin("npidd")).arg("--config").arg(scratch.path("missing.toml")).output().unwrap();
+    let out = Command::new(bin("npidd"))
+        .arg("--config")
+        .arg(scratch.path("missing.toml"))
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
 
@@ -212,7 +232,8 @@ fn external_setpoints_are_followed_inside_the_envelope_and_refused_outside() {
     let r = ipc.request(ControlRequest::start_run(1, spec));
     assert_eq!(r.ok, 1, "{}", r.detail());
     let first = ipc.states(&sub, 5, 5 * S);
-    let centre = first.iter().find(|s| s.run_state == RunState::Running as u8).expect("running").q_ref_rad;
+    let centre =
+        first.iter().find(|s| s.run_state == RunState::Running as u8).expect("running").q_ref_rad;
     let publisher = ipc.client.setpoint_publisher("wrist").unwrap();
     let target = centre + 3f64.to_radians();
     for seq in 0..72 {
@@ -221,17 +242,38 @@ fn external_setpoints_are_followed_inside_the_envelope_and_refused_outside() {
     }
     let late = ipc.states(&sub, 24, 3 * S);
     let last = late.last().expect("states");
-    assert!((last.q_ref_rad - target).abs() < 1e-9, "setpoint not applied: q_ref {} target {target}", last.q_ref_rad);
-    assert!((last.q_rad - target).abs() < 2f64.to_radians(), "the joint did not follow: q {} target {target}", last.q_rad);
+    assert!(
+        (last.q_ref_rad - target).abs() < 1e-9,
+        "setpoint not applied: q_ref {} target {target}",
+        last.q_ref_rad
+    );
+    assert!(
+        (last.q_rad - target).abs() < 2f64.to_radians(),
+        "the joint did not follow: q {} target {target}",
+        last.q_rad
+    );
     // Outside the 35 deg guard: refused with an event, the reference stays.
-    publisher.send_copy(ipc::Setpoint { seq: 100, q_ref_rad: centre + 50f64.to_radians(), qd_ref_rad_s: 0.0 }).unwrap();
+    publisher
+        .send_copy(ipc::Setpoint {
+            seq: 100,
+            q_ref_rad: centre + 50f64.to_radians(),
+            qd_ref_rad_s: 0.0,
+        })
+        .unwrap();
     let e = ipc.wait_event(&events, EventKind::SetpointRefused, 5 * S).expect("no refusal event");
     assert!(e.detail().contains("beyond the guard"), "{}", e.detail());
-    publisher.send_copy(ipc::Setpoint { seq: 101, q_ref_rad: f64::NAN, qd_ref_rad_s: 0.0 }).unwrap();
-    let e = ipc.wait_event(&events, EventKind::SetpointRefused, 5 * S).expect("no refusal event for NaN");
+    publisher
+        .send_copy(ipc::Setpoint { seq: 101, q_ref_rad: f64::NAN, qd_ref_rad_s: 0.0 })
+        .unwrap();
+    let e = ipc
+        .wait_event(&events, EventKind::SetpointRefused, 5 * S)
+        .expect("no refusal event for NaN");
     assert!(e.detail().contains("not finite"), "{}", e.detail());
     let now = ipc.states(&sub, 5, 2 * S);
-    assert!((now.last().unwrap().q_ref_rad - target).abs() < 1e-9, "a refused setpoint changed the reference");
+    assert!(
+        (now.last().unwrap().q_ref_rad - target).abs() < 1e-9,
+        "a refused setpoint changed the reference"
+    );
 }
 
 #[test]
@@ -243,15 +285,27 @@ fn kill_9_of_npidd_the_servo_watchdog_stops_the_joint() {
     let daemon = start_npidd(&cfg, &p, true);
     let ipc = Ipc::connect(&p, 20 * S);
     let sub = ipc.client.state_subscriber("wrist").unwrap();
-    assert!(eventually(40 * S, || ipc.states(&sub, 1, S).iter().any(|s| s.run_state == RunState::Running as u8)));
+    assert!(eventually(40 * S, || ipc
+        .states(&sub, 1, S)
+        .iter()
+        .any(|s| s.run_state == RunState::Running as u8)));
     assert!(sim.ctl("state 6").contains("output=1"));
     daemon.signal(Signal::SIGKILL);
     // Nobody makes it safe: the servo's own Bus Watchdog (100 ms) must stop the motor.
-    assert!(eventually(3 * S, || sim.ctl("state 6").contains("watchdog_expired=1")), "{}", sim.ctl("state 6"));
+    assert!(
+        eventually(3 * S, || sim.ctl("state 6").contains("watchdog_expired=1")),
+        "{}",
+        sim.ctl("state 6")
+    );
     assert!(sim.ctl("state 6").contains("output=0"));
     // A new daemon recovers the expired watchdog (written 0 first) and runs again.
     let _again = start_npidd(&cfg, &p, true);
-    assert!(eventually(40 * S, || sim.ctl("state 6").contains("output=1") && sim.ctl("state 6").contains("watchdog_expired=0")), "{}", sim.ctl("state 6"));
+    assert!(
+        eventually(40 * S, || sim.ctl("state 6").contains("output=1")
+            && sim.ctl("state 6").contains("watchdog_expired=0")),
+        "{}",
+        sim.ctl("state 6")
+    );
 }
 
 #[test]
@@ -259,13 +313,19 @@ fn the_health_slot_trips_on_temperature() {
     let scratch = Scratch::new("health");
     let sim = DxlSim::start(&scratch, &[]);
     // dxl-sim reports 35 C; a 30 C limit must trip within the once-a-second health slot.
-    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "temperature_max_c = 30.0\n");
+    let cfg =
+        daemon_config(&scratch, &sim.link, "config/headline.toml", "temperature_max_c = 30.0\n");
     let p = prefix("health");
     let _daemon = start_npidd(&cfg, &p, true);
     let ipc = Ipc::connect(&p, 20 * S);
     let events = ipc.client.events_subscriber().unwrap();
     let trip = ipc.wait_event(&events, EventKind::GuardTrip, 40 * S).expect("no health trip");
-    assert_eq!(TripReason::try_from(trip.reason), Ok(TripReason::TemperatureGuard), "{}", trip.detail());
+    assert_eq!(
+        TripReason::try_from(trip.reason),
+        Ok(TripReason::TemperatureGuard),
+        "{}",
+        trip.detail()
+    );
     assert_eq!(trip.value, 35.0);
     assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)));
 }
@@ -278,7 +338,12 @@ fn mode_of(sim: &DxlSim) -> u8 {
 #[test]
 fn stop_restores_the_default_mode_or_holds_position_when_configured() {
     for (name, extra, want_torque, want_mode) in [
-        ("restore", "[joint.overrides]\nstartup = { restore_mode = true, default_mode = 3 }\n", 0u8, 3u8),
+        (
+            "restore",
+            "[joint.overrides]\nstartup = { restore_mode = true, default_mode = 3 }\n",
+            0u8,
+            3u8,
+        ),
         ("hold", "safe_state = \"hold\"\n", 1, 3),
         ("plain", "", 0, 0),
     ] {
@@ -304,7 +369,10 @@ fn unacknowledged_goal_writes_run_and_an_expired_watchdog_still_trips() {
     let scratch = Scratch::new("noreply");
     let sim = DxlSim::start(&scratch, &[]);
     let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
-    let text = std::fs::read_to_string(&cfg).unwrap().replace("max_consecutive_errors = 25", "max_consecutive_errors = 60\ngoal_write = \"no_reply\"");
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        "max_consecutive_errors = 25",
+        "max_consecutive_errors = 60\ngoal_write = \"no_reply\"",
+    );
     std::fs::write(&cfg, text).unwrap();
     let p = prefix("noreply");
     let _daemon = start_npidd(&cfg, &p, true);
@@ -313,16 +381,23 @@ fn unacknowledged_goal_writes_run_and_an_expired_watchdog_still_trips() {
     let events = ipc.client.events_subscriber().unwrap();
     let mut running = Vec::new();
     assert!(eventually(40 * S, || {
-        running.extend(ipc.states(&sub, 24, S).into_iter().filter(|s| s.run_state == RunState::Running as u8));
+        running.extend(
+            ipc.states(&sub, 24, S).into_iter().filter(|s| s.run_state == RunState::Running as u8),
+        );
         running.len() >= 72
     }));
-    assert!(running.iter().filter(|s| s.t_run_s > 1.0).all(|s| s.e_rad.abs() < 5f64.to_radians()), "does not track with Sync Write");
+    assert!(
+        running.iter().filter(|s| s.t_run_s > 1.0).all(|s| s.e_rad.abs() < 5f64.to_radians()),
+        "does not track with Sync Write"
+    );
     // Unplug the device for ~1.2 s: its 500 ms watchdog expires; the bus comes back, but goal
     // writes are now refused without a reply. The health slot must see it.
     assert_eq!(sim.ctl("fault 6 silent on"), "ok");
     std::thread::sleep(Duration::from_millis(1200));
     assert_eq!(sim.ctl("fault 6 silent off"), "ok");
-    let trip = ipc.wait_event(&events, EventKind::GuardTrip, 10 * S).expect("no trip after the watchdog expired");
+    let trip = ipc
+        .wait_event(&events, EventKind::GuardTrip, 10 * S)
+        .expect("no trip after the watchdog expired");
     assert_eq!(TripReason::try_from(trip.reason), Ok(TripReason::Watchdog), "{}", trip.detail());
     assert!(eventually(5 * S, || sim.torque_and_goal(6).0 == 0));
 }

@@ -12,7 +12,14 @@ use system_tests::*;
 const S: Duration = Duration::from_secs(1);
 
 fn supervisor(cfg: &std::path::Path, prefix: &str, extra: &[&str]) -> Piped {
-    Piped::spawn(Command::new(bin("npid-supervisor")).arg("--config").arg(cfg).args(["--ipc-prefix", prefix]).args(extra).stderr(Stdio::inherit()))
+    Piped::spawn(
+        Command::new(bin("npid-supervisor"))
+            .arg("--config")
+            .arg(cfg)
+            .args(["--ipc-prefix", prefix])
+            .args(extra)
+            .stderr(Stdio::inherit()),
+    )
 }
 
 #[test]
@@ -46,7 +53,10 @@ fn kill_9_of_npidd_watchdog_stops_the_joint_and_the_supervisor_makes_it_safe() {
     let ipc = Ipc::connect(&p, 20 * S);
     let sub = ipc.client.state_subscriber("wrist").unwrap();
     assert!(
-        eventually(40 * S, || ipc.states(&sub, 1, S).iter().any(|s| s.run_state == RunState::Running as u8)),
+        eventually(40 * S, || ipc
+            .states(&sub, 1, S)
+            .iter()
+            .any(|s| s.run_state == RunState::Running as u8)),
         "never running"
     );
     let mut sup = supervisor(&cfg, &p, &["--stale-periods", "48"]);
@@ -58,5 +68,9 @@ fn kill_9_of_npidd_watchdog_stops_the_joint_and_the_supervisor_makes_it_safe() {
     assert!(dead.contains("daemon dead"), "{dead}");
     let (taken, _) = sup.expect("takeover port=", 15 * S);
     assert!(taken.contains("result=ok"), "{taken}");
-    assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)), "the actuator was not left safe: {:?}", sim.torque_and_goal(6));
+    assert!(
+        eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)),
+        "the actuator was not left safe: {:?}",
+        sim.torque_and_goal(6)
+    );
 }

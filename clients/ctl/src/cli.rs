@@ -189,13 +189,31 @@ mod tests {
 
     #[test]
     fn start_options_map_to_the_reference() {
-        let cli = parse(&["--ipc-prefix", "p1", "start", "--duration", "5", "--amplitude-deg", "5", "--shape", "sine", "--param", "k_delta=0.2"]).unwrap();
+        let cli = parse(&[
+            "--ipc-prefix",
+            "p1",
+            "start",
+            "--duration",
+            "5",
+            "--amplitude-deg",
+            "5",
+            "--shape",
+            "sine",
+            "--param",
+            "k_delta=0.2",
+        ])
+        .unwrap();
         assert_eq!(cli.ipc_prefix, "p1");
         let Command::Start(a) = cli.command else { panic!("not start") };
         let r = a.reference();
         assert_eq!(r.shape, ReferenceShape::Sine as u8);
         assert_eq!((r.duration_s, r.amplitude_deg), (5.0, 5.0));
-        assert!(r.frequency_hz.is_nan() && r.step_deg.is_nan() && r.center_deg.is_nan() && r.soft_start_s.is_nan());
+        assert!(
+            r.frequency_hz.is_nan()
+                && r.step_deg.is_nan()
+                && r.center_deg.is_nan()
+                && r.soft_start_s.is_nan()
+        );
         assert_eq!(a.params, vec!["k_delta=0.2"]);
     }
 
@@ -209,11 +227,19 @@ mod tests {
 
     #[test]
     fn negative_numbers_and_every_shape_parse() {
-        let Command::Start(a) = parse(&["start", "--shape", "step", "--step-deg", "-3.5", "--step-time", "1"]).unwrap().command else { panic!() };
+        let Command::Start(a) =
+            parse(&["start", "--shape", "step", "--step-deg", "-3.5", "--step-time", "1"])
+                .unwrap()
+                .command
+        else {
+            panic!()
+        };
         let r = a.reference();
         assert_eq!((r.shape, r.step_deg, r.step_time_s), (ReferenceShape::Step as u8, -3.5, 1.0));
         for (s, want) in [("hold", ReferenceShape::Hold), ("external", ReferenceShape::External)] {
-            let Command::Start(a) = parse(&["start", "--shape", s]).unwrap().command else { panic!() };
+            let Command::Start(a) = parse(&["start", "--shape", s]).unwrap().command else {
+                panic!()
+            };
             assert_eq!(a.reference().shape, want as u8);
         }
         assert!(parse(&["start", "--shape", "square"]).is_err());
@@ -221,7 +247,10 @@ mod tests {
 
     #[test]
     fn set_takes_assignments_and_needs_one() {
-        let Command::Set(a) = parse(&["set", "max_control=-1", "k_delta=0.1"]).unwrap().command else { panic!() };
+        let Command::Set(a) = parse(&["set", "max_control=-1", "k_delta=0.1"]).unwrap().command
+        else {
+            panic!()
+        };
         assert_eq!(a.params, vec!["max_control=-1", "k_delta=0.1"]);
         assert!(parse(&["set"]).is_err());
     }
@@ -240,13 +269,20 @@ mod tests {
             (&["stop"][..], matches!(parse(&["stop"]).unwrap().command, Command::Stop)),
             (&["arm"], matches!(parse(&["arm"]).unwrap().command, Command::Arm)),
             (&["disarm"], matches!(parse(&["disarm"]).unwrap().command, Command::Disarm)),
-            (&["clear-trip"], matches!(parse(&["clear-trip"]).unwrap().command, Command::ClearTrip)),
+            (
+                &["clear-trip"],
+                matches!(parse(&["clear-trip"]).unwrap().command, Command::ClearTrip),
+            ),
         ] {
             assert!(ok, "{args:?}");
         }
         let Command::Status(s) = parse(&["status", "--json"]).unwrap().command else { panic!() };
         assert!(s.json);
-        let Command::Watch(w) = parse(&["watch", "--joint", "wrist", "--for", "2"]).unwrap().command else { panic!() };
+        let Command::Watch(w) =
+            parse(&["watch", "--joint", "wrist", "--for", "2"]).unwrap().command
+        else {
+            panic!()
+        };
         assert_eq!((w.joint.as_deref(), w.for_s), (Some("wrist"), Some(2.0)));
         let Command::Runs(r) = parse(&["runs", "--json"]).unwrap().command else { panic!() };
         assert!(r.json);

@@ -71,14 +71,23 @@ fn status(d: &mut Daemon, a: &StatusArgs) -> Result<(), Failure> {
     }
     // Open the streams first, so that samples arrive while the request is in flight.
     let names = d.joints().unwrap_or_default();
-    let subs: Vec<(String, Option<ipc::StateSubscriber>)> = names.into_iter().map(|n| { let s = d.state(&n).ok(); (n, s) }).collect();
+    let subs: Vec<(String, Option<ipc::StateSubscriber>)> = names
+        .into_iter()
+        .map(|n| {
+            let s = d.state(&n).ok();
+            (n, s)
+        })
+        .collect();
     let timing = d.timing().ok();
     let hb = d.heartbeat().ok();
     let resp = match d.command(ControlKind::Status) {
         Ok(r) => r,
         Err(e) => {
             if a.json {
-                println!("{}", serde_json::json!({ "prefix": d.prefix, "reachable": false, "error": e.message }));
+                println!(
+                    "{}",
+                    serde_json::json!({ "prefix": d.prefix, "reachable": false, "error": e.message })
+                );
             }
             return Err(e);
         }
@@ -103,7 +112,9 @@ fn status(d: &mut Daemon, a: &StatusArgs) -> Result<(), Failure> {
         if let Some(l) = &hb {
             liveness.poll(l);
         }
-        let complete = latest.iter().all(Option::is_some) && (last_timing.is_some() || timing.is_none()) && liveness.last.is_some();
+        let complete = latest.iter().all(Option::is_some)
+            && (last_timing.is_some() || timing.is_none())
+            && liveness.last.is_some();
         if complete || Instant::now() >= end {
             break;
         }
@@ -152,7 +163,9 @@ fn list_runs(d: &Daemon, a: &RunsArgs) -> Result<(), Failure> {
     events.sort_by_key(|e| e.seq);
     let list = runs::fold(&events);
     let now_mono = mono_now_ns();
-    let now_unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+    let now_unix = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
     if a.json {
         let mut v = serde_json::json!({ "prefix": d.prefix, "runs": runs::runs_json(&list, now_mono, now_unix) });
         if a.events {
@@ -162,11 +175,18 @@ fn list_runs(d: &Daemon, a: &RunsArgs) -> Result<(), Failure> {
         return Ok(());
     }
     if list.is_empty() {
-        println!("no runs in the event history of `{}` ({} events received)", d.prefix, events.len());
+        println!(
+            "no runs in the event history of `{}` ({} events received)",
+            d.prefix,
+            events.len()
+        );
     } else {
         println!("{:>5}  {:<19}  {:>9}  outcome", "run", "started (UTC)", "length");
         for r in &list {
-            let started = r.started_ns.map_or_else(|| "(before history)".to_owned(), |t| show::utc(runs::unix_of(t, now_mono, now_unix)));
+            let started = r.started_ns.map_or_else(
+                || "(before history)".to_owned(),
+                |t| show::utc(runs::unix_of(t, now_mono, now_unix)),
+            );
             let len = r.duration_s().map_or_else(|| "-".to_owned(), |s| format!("{s:.1} s"));
             let mut outcome = r.outcome();
             if !r.end_detail.is_empty() {
@@ -174,8 +194,15 @@ fn list_runs(d: &Daemon, a: &RunsArgs) -> Result<(), Failure> {
             }
             println!("{:>5}  {:<19}  {:>9}  {}", r.run_id, started, len, outcome);
             for t in &r.trips {
-                let value = if t.value.is_finite() { format!(" value {:.3}", t.value) } else { String::new() };
-                println!("{:>5}  guard trip {} on joint {}{}: {}", "", t.reason, t.joint, value, t.detail);
+                let value = if t.value.is_finite() {
+                    format!(" value {:.3}", t.value)
+                } else {
+                    String::new()
+                };
+                println!(
+                    "{:>5}  guard trip {} on joint {}{}: {}",
+                    "", t.reason, t.joint, value, t.detail
+                );
             }
         }
     }
@@ -202,7 +229,8 @@ mod tests {
 
     #[test]
     fn start_sends_the_reference_and_params() {
-        let r = start(&["--duration", "5", "--amplitude-deg", "5", "--param", "k_delta=0.2"]).unwrap();
+        let r =
+            start(&["--duration", "5", "--amplitude-deg", "5", "--param", "k_delta=0.2"]).unwrap();
         assert_eq!(r.kind(), Ok(ControlKind::StartRun));
         assert_eq!((r.reference.duration_s, r.reference.amplitude_deg), (5.0, 5.0));
         assert_eq!(r.params(), &[ipc::ParamValue::new(ParamKey::KDelta, 0.2)]);

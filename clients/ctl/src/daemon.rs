@@ -3,7 +3,9 @@
 use std::time::{Duration, Instant};
 
 use ipc::iceoryx2::port::listener::Listener;
-use ipc::{heartbeat_id, Client, ControlClient, ControlKind, ControlRequest, ControlResponse, Services};
+use ipc::{
+    heartbeat_id, Client, ControlClient, ControlKind, ControlRequest, ControlResponse, Services,
+};
 
 use crate::Failure;
 
@@ -26,12 +28,20 @@ impl Daemon {
         let services = Services::new(prefix).map_err(|e| Failure::usage(e.to_string()))?;
         let node = ipc::node::<ipc::Ipc>(&format!("npidctl-{}", std::process::id()))
             .map_err(|e| Failure::unreachable(format!("cannot create an iceoryx2 node: {e}")))?;
-        Ok(Daemon { client: Client::new(&services, node), prefix: prefix.to_owned(), timeout, control: None })
+        Ok(Daemon {
+            client: Client::new(&services, node),
+            prefix: prefix.to_owned(),
+            timeout,
+            control: None,
+        })
     }
 
     fn control(&mut self) -> Result<&ControlClient, Failure> {
         if self.control.is_none() {
-            let c = self.client.control_client().map_err(|e| unreachable(&self.prefix, "control service", e))?;
+            let c = self
+                .client
+                .control_client()
+                .map_err(|e| unreachable(&self.prefix, "control service", e))?;
             self.control = Some(c);
         }
         Ok(self.control.as_ref().expect("set above"))
@@ -59,7 +69,9 @@ impl Daemon {
     }
 
     pub fn state(&self, joint: &str) -> Result<ipc::StateSubscriber, Failure> {
-        self.client.state_subscriber(joint).map_err(|e| unreachable(&self.prefix, "state service", e))
+        self.client
+            .state_subscriber(joint)
+            .map_err(|e| unreachable(&self.prefix, "state service", e))
     }
     pub fn timing(&self) -> Result<ipc::TimingSubscriber, Failure> {
         self.client.timing_subscriber().map_err(|e| unreachable(&self.prefix, "timing service", e))
@@ -68,13 +80,17 @@ impl Daemon {
         self.client.events_subscriber().map_err(|e| unreachable(&self.prefix, "events service", e))
     }
     pub fn heartbeat(&self) -> Result<Listener<ipc::Ipc>, Failure> {
-        self.client.heartbeat_listener().map_err(|e| unreachable(&self.prefix, "heartbeat service", e))
+        self.client
+            .heartbeat_listener()
+            .map_err(|e| unreachable(&self.prefix, "heartbeat service", e))
     }
 }
 
 /// A request id that differs between invocations (the daemon echoes it).
 pub fn request_id() -> u64 {
-    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
     t ^ ((std::process::id() as u64) << 40)
 }
 
@@ -126,7 +142,8 @@ impl Liveness {
     }
     /// "alive", "degraded", "silent" (nothing within the heartbeat deadline) or "gone".
     pub fn verdict(&self, now: Instant) -> &'static str {
-        let fresh = self.last.is_some_and(|t| now.duration_since(t) <= ipc::qos::HEARTBEAT_DEADLINE);
+        let fresh =
+            self.last.is_some_and(|t| now.duration_since(t) <= ipc::qos::HEARTBEAT_DEADLINE);
         if self.gone && !fresh {
             "gone"
         } else if !fresh {

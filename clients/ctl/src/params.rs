@@ -15,8 +15,13 @@ pub fn valid_keys() -> String {
 /// Maps a config name to its key; an unknown name is a usage error naming it and listing the
 /// valid ones.
 pub fn key(name: &str) -> Result<ParamKey, Failure> {
-    ParamKey::from_key(name.trim())
-        .ok_or_else(|| Failure::usage(format!("unknown parameter key `{}`; valid keys: {}", name.trim(), valid_keys())))
+    ParamKey::from_key(name.trim()).ok_or_else(|| {
+        Failure::usage(format!(
+            "unknown parameter key `{}`; valid keys: {}",
+            name.trim(),
+            valid_keys()
+        ))
+    })
 }
 
 /// Parses one `key=value`. The value is any f64 text (`nan` and `inf` parse: the daemon refuses
@@ -27,7 +32,8 @@ pub fn assignment(s: &str) -> Result<(ParamKey, f64), Failure> {
     };
     let k = key(k)?;
     let v = v.trim();
-    let value: f64 = v.parse().map_err(|_| Failure::usage(format!("{}: `{v}` is not a number", k.key())))?;
+    let value: f64 =
+        v.parse().map_err(|_| Failure::usage(format!("{}: `{v}` is not a number", k.key())))?;
     Ok((k, value))
 }
 
@@ -55,7 +61,8 @@ pub fn merge(base: &mut Vec<(ParamKey, f64)>, more: &[(ParamKey, f64)]) {
 /// `controller = ...`): the file is loaded and validated with the controller's own checks, and
 /// every numeric key of it that is a [`ParamKey`] is returned, in id order.
 pub fn from_config(path: &Path) -> Result<Vec<(ParamKey, f64)>, Failure> {
-    let cfg = npid::config::Config::load(path).map_err(|e| Failure::usage(format!("controller config: {e}")))?;
+    let cfg = npid::config::Config::load(path)
+        .map_err(|e| Failure::usage(format!("controller config: {e}")))?;
     let table: toml::Table = toml::from_str(&cfg.to_toml_string())
         .map_err(|e| Failure::usage(format!("controller config {}: {e}", path.display())))?;
     let mut out = Vec::new();
@@ -80,10 +87,14 @@ pub fn from_config(path: &Path) -> Result<Vec<(ParamKey, f64)>, Failure> {
 /// Puts `params` into `req`; more than [`MAX_PARAMS`] is a usage error.
 pub fn fill(req: &mut ControlRequest, params: &[(ParamKey, f64)]) -> Result<(), Failure> {
     if params.len() > MAX_PARAMS {
-        return Err(Failure::usage(format!("{} parameters given; one request carries at most {MAX_PARAMS}", params.len())));
+        return Err(Failure::usage(format!(
+            "{} parameters given; one request carries at most {MAX_PARAMS}",
+            params.len()
+        )));
     }
     for &(k, v) in params {
-        req.push_param(k, v).map_err(|_| Failure::usage(format!("too many parameters (at most {MAX_PARAMS})")))?;
+        req.push_param(k, v)
+            .map_err(|_| Failure::usage(format!("too many parameters (at most {MAX_PARAMS})")))?;
     }
     Ok(())
 }
@@ -152,7 +163,9 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("npidctl-unit-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let f = dir.join("bad.toml");
-        let text = std::fs::read_to_string(repo("config/headline.toml")).unwrap().replace("max_control = 0.0632", "max_control = -1.0");
+        let text = std::fs::read_to_string(repo("config/headline.toml"))
+            .unwrap()
+            .replace("max_control = 0.0632", "max_control = -1.0");
         std::fs::write(&f, text).unwrap();
         let e = from_config(&f).unwrap_err();
         assert!(e.message.contains("max_control"), "{}", e.message);
@@ -167,6 +180,9 @@ mod tests {
         assert_eq!(req.params()[0].key, ParamKey::KDelta as u16);
         assert_eq!(req.params()[1].value, 0.9);
         let many: Vec<_> = (0..MAX_PARAMS + 1).map(|_| (ParamKey::KDelta, 1.0)).collect();
-        assert_eq!(fill(&mut ControlRequest::new(ControlKind::SetParams, 2), &many).unwrap_err().exit, crate::Exit::Usage);
+        assert_eq!(
+            fill(&mut ControlRequest::new(ControlKind::SetParams, 2), &many).unwrap_err().exit,
+            crate::Exit::Usage
+        );
     }
 }

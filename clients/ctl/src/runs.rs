@@ -28,7 +28,14 @@ pub struct Trip {
 
 impl Run {
     fn new(run_id: u64) -> Run {
-        Run { run_id, started_ns: None, ended_ns: None, end_reason: None, end_detail: String::new(), trips: Vec::new() }
+        Run {
+            run_id,
+            started_ns: None,
+            ended_ns: None,
+            end_reason: None,
+            end_detail: String::new(),
+            trips: Vec::new(),
+        }
     }
     /// "running", "ended", "tripped: PositionGuard", "ended: Shutdown", or "unknown" when only
     /// part of the run is in the history.
@@ -58,7 +65,9 @@ pub fn fold(events: &[Event]) -> Vec<Run> {
     let mut runs: Vec<Run> = Vec::new();
     for e in ev {
         let Ok(kind) = e.kind() else { continue };
-        if !matches!(kind, EventKind::RunStarted | EventKind::RunEnded | EventKind::GuardTrip) || e.run_id == 0 {
+        if !matches!(kind, EventKind::RunStarted | EventKind::RunEnded | EventKind::GuardTrip)
+            || e.run_id == 0
+        {
             continue;
         }
         let i = match runs.iter().position(|r| r.run_id == e.run_id) {
@@ -79,7 +88,9 @@ pub fn fold(events: &[Event]) -> Vec<Run> {
             EventKind::GuardTrip => r.trips.push(Trip {
                 t_mono_ns: e.t_mono_ns,
                 joint: e.joint,
-                reason: e.reason_name().map_or_else(|| format!("reason {}", e.reason), str::to_owned),
+                reason: e
+                    .reason_name()
+                    .map_or_else(|| format!("reason {}", e.reason), str::to_owned),
                 value: e.value,
                 detail: e.detail().to_owned(),
             }),

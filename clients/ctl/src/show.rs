@@ -147,7 +147,9 @@ impl StatusReport {
         let r = &self.response;
         let mut o = String::new();
         let live = self.liveness.verdict(self.now);
-        let age = self.liveness.age(self.now).map_or_else(String::new, |d| format!(", last heartbeat {} ago", ns(d.as_nanos() as i64)));
+        let age = self.liveness.age(self.now).map_or_else(String::new, |d| {
+            format!(", last heartbeat {} ago", ns(d.as_nanos() as i64))
+        });
         let _ = writeln!(o, "npidd [{}]: {live}{age}", self.prefix);
         let _ = write!(o, "run state {}", run_state_name(r.run_state));
         if r.run_id != 0 {
@@ -167,7 +169,14 @@ impl StatusReport {
                 }
                 Some(s) => {
                     let age = self.now_mono_ns.saturating_sub(s.t_mono_ns) as i64;
-                    let _ = writeln!(o, "joint {n}: {} seq {} ({} ago), t_run {} s", run_state_name(s.run_state), s.seq, ns(age), num(s.t_run_s, 2));
+                    let _ = writeln!(
+                        o,
+                        "joint {n}: {} seq {} ({} ago), t_run {} s",
+                        run_state_name(s.run_state),
+                        s.seq,
+                        ns(age),
+                        num(s.t_run_s, 2)
+                    );
                     let _ = writeln!(
                         o,
                         "  q {} deg  q_ref {} deg  e {} deg  zeta {}",
@@ -183,7 +192,11 @@ impl StatusReport {
                         num(s.goal_current_raw, 1),
                         s.present_current_raw,
                         if s.saturated != 0 { ", saturated" } else { "" },
-                        if s.bus_errors != 0 { format!(", {} bus errors", s.bus_errors) } else { String::new() }
+                        if s.bus_errors != 0 {
+                            format!(", {} bus errors", s.bus_errors)
+                        } else {
+                            String::new()
+                        }
                     );
                 }
             }
@@ -248,9 +261,19 @@ mod tests {
 
     #[test]
     fn a_refusal_names_its_reason_and_detail() {
-        let r = ControlResponse::refused(1, RefusalReason::OutOfEnvelope, RunState::Running, "max_control = -1 is out of range");
+        let r = ControlResponse::refused(
+            1,
+            RefusalReason::OutOfEnvelope,
+            RunState::Running,
+            "max_control = -1 is out of range",
+        );
         let s = refused("SetParams", &r);
-        assert!(s.contains("OutOfEnvelope") && s.contains("max_control = -1 is out of range") && s.contains("Running"), "{s}");
+        assert!(
+            s.contains("OutOfEnvelope")
+                && s.contains("max_control = -1 is out of range")
+                && s.contains("Running"),
+            "{s}"
+        );
         let mut r = ControlResponse::accepted(2, RunState::Running, 7);
         ipc::write_text(&mut r.detail, "accepted");
         assert_eq!(accepted("StartRun", &r), "ok: StartRun; run state Running, run 7 (accepted)");
@@ -294,6 +317,12 @@ mod tests {
         assert_eq!(v["timing"]["lateness_p99_ns"], 1500);
         assert_eq!(v["timing"]["overruns"], 2);
         let t = rep.text();
-        assert!(t.contains("run state Running, run 3") && t.contains("joint wrist") && t.contains("elbow: no sample") && t.contains("overruns 2"), "{t}");
+        assert!(
+            t.contains("run state Running, run 3")
+                && t.contains("joint wrist")
+                && t.contains("elbow: no sample")
+                && t.contains("overruns 2"),
+            "{t}"
+        );
     }
 }

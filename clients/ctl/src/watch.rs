@@ -155,7 +155,11 @@ impl JointView {
         self.received += 1;
         let e_deg = s.e_rad.to_degrees();
         if e_deg.is_finite() {
-            self.refresh_max = if self.refresh_max.is_nan() { e_deg.abs() } else { self.refresh_max.max(e_deg.abs()) };
+            self.refresh_max = if self.refresh_max.is_nan() {
+                e_deg.abs()
+            } else {
+                self.refresh_max.max(e_deg.abs())
+            };
         }
         self.window.push_back(Point {
             t_mono_ns: s.t_mono_ns,
@@ -187,7 +191,12 @@ impl JointView {
 
 fn window_stats(points: impl Iterator<Item = Point>) -> WindowStats {
     let pts: Vec<Point> = points.collect();
-    let mut w = WindowStats { n: pts.len(), e_max_deg: f64::NAN, e_rms_deg: f64::NAN, ..WindowStats::default() };
+    let mut w = WindowStats {
+        n: pts.len(),
+        e_max_deg: f64::NAN,
+        e_rms_deg: f64::NAN,
+        ..WindowStats::default()
+    };
     if pts.is_empty() {
         return w;
     }
@@ -235,8 +244,16 @@ impl View {
     fn screen(&self, now: Instant, now_mono: u64) -> Vec<String> {
         let mut l = Vec::new();
         let live = self.liveness.verdict(now);
-        let beat = self.liveness.age(now).map_or_else(String::new, |d| format!(" (heartbeat {} ago)", ns(d.as_nanos() as i64)));
-        l.push(format!("\x1b[1mnpidctl watch\x1b[0m [{}]  npidd {}{}   q quits", self.prefix, colour_live(live), beat));
+        let beat = self
+            .liveness
+            .age(now)
+            .map_or_else(String::new, |d| format!(" (heartbeat {} ago)", ns(d.as_nanos() as i64)));
+        l.push(format!(
+            "\x1b[1mnpidctl watch\x1b[0m [{}]  npidd {}{}   q quits",
+            self.prefix,
+            colour_live(live),
+            beat
+        ));
         for j in &self.joints {
             l.push(String::new());
             let Some(s) = j.latest else {
@@ -279,7 +296,12 @@ impl View {
                 w.present_max_abs,
                 w.saturated_frac * 100.0
             ));
-            l.push(format!("  zeta     {:>9}   |psi_hat| {}   u_cmd {}", num(s.zeta, 4), num(s.psi_hat_norm, 4), num(s.u_cmd, 4)));
+            l.push(format!(
+                "  zeta     {:>9}   |psi_hat| {}   u_cmd {}",
+                num(s.zeta, 4),
+                num(s.psi_hat_norm, 4),
+                num(s.u_cmd, 4)
+            ));
             l.push(format!(
                 "  jitter   wake lateness {} (max {} in 1 s), cycle {}, bus {}",
                 ns(s.wake_lateness_ns),
@@ -387,7 +409,13 @@ pub fn run(d: &Daemon, a: &WatchArgs) -> Result<(), Failure> {
     }
     let names: Vec<String> = match &a.joint {
         Some(j) if all.contains(j) => vec![j.clone()],
-        Some(j) => return Err(Failure::usage(format!("no joint `{j}` under `{}`; joints: {}", d.prefix, all.join(", ")))),
+        Some(j) => {
+            return Err(Failure::usage(format!(
+                "no joint `{j}` under `{}`; joints: {}",
+                d.prefix,
+                all.join(", ")
+            )))
+        }
         None => all,
     };
     let mut joints = Vec::new();
@@ -398,7 +426,13 @@ pub fn run(d: &Daemon, a: &WatchArgs) -> Result<(), Failure> {
     let timing = d.timing().ok();
     let events = d.events().ok();
     let hb = d.heartbeat().ok();
-    let mut view = View { prefix: d.prefix.clone(), joints, timing: None, events: VecDeque::new(), liveness: Liveness::default() };
+    let mut view = View {
+        prefix: d.prefix.clone(),
+        joints,
+        timing: None,
+        events: VecDeque::new(),
+        liveness: Liveness::default(),
+    };
 
     let tty = std::io::stdout().is_terminal() && !a.lines;
     install_signals();
@@ -457,7 +491,10 @@ pub fn run(d: &Daemon, a: &WatchArgs) -> Result<(), Failure> {
                 break; // stdout closed (e.g. piped into head)
             }
         }
-        if STOP.load(Ordering::Relaxed) || term.as_ref().is_some_and(Terminal::quit_key) || end.is_some_and(|e| now >= e) {
+        if STOP.load(Ordering::Relaxed)
+            || term.as_ref().is_some_and(Terminal::quit_key)
+            || end.is_some_and(|e| now >= e)
+        {
             break;
         }
         std::thread::sleep(Duration::from_millis(10));
@@ -471,12 +508,26 @@ mod tests {
     use super::*;
 
     fn pt(t_ms: u64, e: f64, goal: i16, lat: i64, sat: bool) -> Point {
-        Point { t_mono_ns: t_ms * 1_000_000, e_deg: e, goal, present: goal / 2, lateness_ns: lat, saturated: sat }
+        Point {
+            t_mono_ns: t_ms * 1_000_000,
+            e_deg: e,
+            goal,
+            present: goal / 2,
+            lateness_ns: lat,
+            saturated: sat,
+        }
     }
 
     #[test]
     fn window_statistics() {
-        let w = window_stats([pt(0, 1.0, 10, 100, false), pt(100, -2.0, -20, 5000, true), pt(200, f64::NAN, 4, 200, false)].into_iter());
+        let w = window_stats(
+            [
+                pt(0, 1.0, 10, 100, false),
+                pt(100, -2.0, -20, 5000, true),
+                pt(200, f64::NAN, 4, 200, false),
+            ]
+            .into_iter(),
+        );
         assert_eq!(w.n, 3);
         assert_eq!(w.e_max_deg, 2.0);
         assert!((w.e_rms_deg - (2.5f64).sqrt()).abs() < 1e-12);

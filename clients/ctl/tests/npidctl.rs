@@ -11,7 +11,11 @@ use system_tests::*;
 const S: Duration = Duration::from_secs(1);
 
 fn npidctl(prefix: &str, args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_npidctl")).args(["--ipc-prefix", prefix]).args(args).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_npidctl"))
+        .args(["--ipc-prefix", prefix])
+        .args(args)
+        .output()
+        .unwrap();
     eprintln!(
         "npidctl {args:?} -> {:?}\n--- stdout\n{}--- stderr\n{}",
         out.status.code(),
@@ -25,7 +29,10 @@ fn npidctl(prefix: &str, args: &[&str]) -> Output {
 /// and the daemon creates its control service just after it.
 fn wait_ready(prefix: &str) {
     let ok = eventually(20 * S, || {
-        let out = Command::new(env!("CARGO_BIN_EXE_npidctl")).args(["--ipc-prefix", prefix, "--timeout", "2", "status", "--wait", "0"]).output().unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_npidctl"))
+            .args(["--ipc-prefix", prefix, "--timeout", "2", "status", "--wait", "0"])
+            .output()
+            .unwrap();
         out.status.code() == Some(0)
     });
     assert!(ok, "npidctl status never reached the daemon under {prefix}");
@@ -67,7 +74,11 @@ fn start_status_refused_set_stop_then_torque_is_off_and_the_run_is_listed() {
     let out = npidctl(&p, &["stop"]);
     assert_eq!(out.status.code(), Some(0), "stop failed");
     assert!(text(&out.stdout).contains("Stopped"), "{}", text(&out.stdout));
-    assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)), "stopped but torque {:?}", sim.torque_and_goal(6));
+    assert!(
+        eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)),
+        "stopped but torque {:?}",
+        sim.torque_and_goal(6)
+    );
 
     // A second stop is refused with its reason.
     let out = npidctl(&p, &["stop"]);
@@ -87,7 +98,10 @@ fn start_status_refused_set_stop_then_torque_is_off_and_the_run_is_listed() {
     let out = npidctl(&p, &["watch", "--for", "1", "--interval", "0.2"]);
     assert_eq!(out.status.code(), Some(0));
     let lines = text(&out.stdout);
-    assert!(lines.lines().count() >= 3 && lines.lines().all(|l| l.starts_with("joint=wrist ")), "{lines}");
+    assert!(
+        lines.lines().count() >= 3 && lines.lines().all(|l| l.starts_with("joint=wrist ")),
+        "{lines}"
+    );
     assert!(lines.contains("state=Stopped"), "{lines}");
 }
 
@@ -111,12 +125,18 @@ fn arm_disarm_and_a_run_from_a_config_file() {
 
     let controller = repo("config/headline.toml");
     let controller = controller.to_str().unwrap();
-    let out = npidctl(&p, &["start", "--config", controller, "--param", "k_delta=0.12", "--duration", "30"]);
+    let out = npidctl(
+        &p,
+        &["start", "--config", controller, "--param", "k_delta=0.12", "--duration", "30"],
+    );
     assert_eq!(out.status.code(), Some(0));
     let out = npidctl(&p, &["status"]);
     assert_eq!(out.status.code(), Some(0));
     let s = text(&out.stdout);
-    assert!(s.contains("run state Running") && s.contains("joint wrist") && s.contains("timing"), "{s}");
+    assert!(
+        s.contains("run state Running") && s.contains("joint wrist") && s.contains("timing"),
+        "{s}"
+    );
     assert_eq!(npidctl(&p, &["stop"]).status.code(), Some(0));
     assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)));
 }
@@ -127,9 +147,15 @@ fn usage_errors_exit_2_and_an_absent_daemon_exits_3() {
     let out = npidctl(&p, &["set", "kdelta=1"]);
     assert_eq!(out.status.code(), Some(2));
     let err = text(&out.stderr);
-    assert!(err.contains("`kdelta`") && err.contains("k_delta") && err.contains("q_abs_guard_deg"), "{err}");
+    assert!(
+        err.contains("`kdelta`") && err.contains("k_delta") && err.contains("q_abs_guard_deg"),
+        "{err}"
+    );
     assert_eq!(npidctl(&p, &["start", "--shape", "square"]).status.code(), Some(2));
-    assert_eq!(npidctl(&p, &["start", "--config", "/nonexistent/controller.toml"]).status.code(), Some(2));
+    assert_eq!(
+        npidctl(&p, &["start", "--config", "/nonexistent/controller.toml"]).status.code(),
+        Some(2)
+    );
     assert_eq!(npidctl(&p, &["frobnicate"]).status.code(), Some(2));
     assert_eq!(npidctl("bad//prefix", &["status"]).status.code(), Some(2));
     for cmd in [&["status"][..], &["stop"], &["start"], &["runs"], &["watch", "--for", "0.2"]] {
@@ -156,10 +182,16 @@ fn a_guard_trip_shows_in_status_and_runs_refuses_starts_and_clears() {
     let _ipc = Ipc::connect(&p, 20 * S);
     wait_ready(&p);
 
-    assert_eq!(npidctl(&p, &["start", "--param", "k_delta=3", "--param", "gamma_link=6"]).status.code(), Some(0));
+    assert_eq!(
+        npidctl(&p, &["start", "--param", "k_delta=3", "--param", "gamma_link=6"]).status.code(),
+        Some(0)
+    );
     let mut status = serde_json::Value::Null;
     let tripped = eventually(60 * S, || {
-        let out = Command::new(env!("CARGO_BIN_EXE_npidctl")).args(["--ipc-prefix", &p, "status", "--json", "--wait", "0.1"]).output().unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_npidctl"))
+            .args(["--ipc-prefix", &p, "status", "--json", "--wait", "0.1"])
+            .output()
+            .unwrap();
         status = serde_json::from_slice(&out.stdout).unwrap_or_default();
         status["run_state"] == "Tripped"
     });

@@ -9,7 +9,8 @@ fn bench(c: &mut Criterion) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/headline.toml");
     let cfg = Config::load(std::path::Path::new(path)).unwrap();
     let plant = lab::sim::fitted_wrist();
-    let run = || lab::sim::simulate(&cfg, plant.clone(), Model::Xm430W350, 6, 1, 300.0, 136.0).unwrap();
+    let run =
+        || lab::sim::simulate(&cfg, plant.clone(), Model::Xm430W350, 6, 1, 300.0, 136.0).unwrap();
     let r = run();
     println!(
         "one run: {} samples, {:.1} ms wall for 300 s virtual = {:.0}x real time{}",

@@ -34,7 +34,12 @@ pub struct Args {
     config: Option<PathBuf>,
 }
 
-const BINARIES: [(&str, &str); 4] = [("dxl-sim", "plant"), ("npidd", "npidd"), ("npid-supervisor", "supervisor"), ("npid-logger", "logger")];
+const BINARIES: [(&str, &str); 4] = [
+    ("dxl-sim", "plant"),
+    ("npidd", "npidd"),
+    ("npid-supervisor", "supervisor"),
+    ("npid-logger", "logger"),
+];
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
@@ -48,13 +53,17 @@ fn repo() -> PathBuf {
 
 /// The folder of this executable (target/<profile>/), where the other binaries are built.
 fn bin_dir() -> PathBuf {
-    std::env::current_exe().ok().and_then(|p| p.parent().map(Path::to_path_buf)).unwrap_or_else(|| PathBuf::from("."))
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."))
 }
 
 /// Builds the launched binaries with the same profile as this one when any is missing.
 fn ensure_binaries() -> Result<(), Box<dyn Error>> {
     let dir = bin_dir();
-    let missing: Vec<&str> = BINARIES.iter().filter(|(b, _)| !dir.join(b).exists()).map(|(b, _)| *b).collect();
+    let missing: Vec<&str> =
+        BINARIES.iter().filter(|(b, _)| !dir.join(b).exists()).map(|(b, _)| *b).collect();
     if missing.is_empty() {
         return Ok(());
     }
@@ -83,7 +92,10 @@ struct Proc {
 
 impl Proc {
     fn terminate(&mut self) {
-        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.child.id() as i32), nix::sys::signal::Signal::SIGTERM);
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(self.child.id() as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        );
     }
     fn wait(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
         let end = Instant::now() + timeout;
@@ -110,9 +122,20 @@ impl Drop for Proc {
 }
 
 /// Spawns with stdout lines forwarded to a channel (tagged with the process name).
-fn spawn(name: &'static str, cmd: &mut Command, lines: &mpsc::Sender<(&'static str, String)>) -> Result<Proc, Box<dyn Error>> {
-    let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().map_err(|e| format!("{name}: {e}"))?;
-    for (pipe, is_err) in [(child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), false), (child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), true)] {
+fn spawn(
+    name: &'static str,
+    cmd: &mut Command,
+    lines: &mpsc::Sender<(&'static str, String)>,
+) -> Result<Proc, Box<dyn Error>> {
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("{name}: {e}"))?;
+    for (pipe, is_err) in [
+        (child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), false),
+        (child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), true),
+    ] {
         let Some(pipe) = pipe else { continue };
         let tx = lines.clone();
         std::thread::spawn(move || {
@@ -133,7 +156,9 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     }
     ensure_binaries()?;
     let controller = match &a.config {
-        Some(c) => std::fs::canonicalize(c).map_err(|e| format!("--config {}: {e}", c.display()))?,
+        Some(c) => {
+            std::fs::canonicalize(c).map_err(|e| format!("--config {}: {e}", c.display()))?
+        }
         None => repo().join("config/headline.toml"),
     };
     // Validate it now, with the controller's own checks, before anything starts.
@@ -157,20 +182,35 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     )?;
     // SAFETY: the handler only stores to an atomic.
     unsafe {
-        let action = nix::sys::signal::SigAction::new(nix::sys::signal::SigHandler::Handler(on_signal), nix::sys::signal::SaFlags::empty(), nix::sys::signal::SigSet::empty());
+        let action = nix::sys::signal::SigAction::new(
+            nix::sys::signal::SigHandler::Handler(on_signal),
+            nix::sys::signal::SaFlags::empty(),
+            nix::sys::signal::SigSet::empty(),
+        );
         let _ = nix::sys::signal::sigaction(nix::sys::signal::Signal::SIGINT, &action);
         let _ = nix::sys::signal::sigaction(nix::sys::signal::Signal::SIGTERM, &action);
     }
 
     let (tx, rx) = mpsc::channel::<(&'static str, String)>();
-    println!("npid demo: {} s of {} on the virtual NED3 Pro wrist (dxl-sim, ID 6, seed {})", a.duration, controller.display(), a.seed);
+    println!(
+        "npid demo: {} s of {} on the virtual NED3 Pro wrist (dxl-sim, ID 6, seed {})",
+        a.duration,
+        controller.display(),
+        a.seed
+    );
     let mut sim = spawn(
         "dxl-sim",
-        Command::new(bin.join("dxl-sim")).arg("--link").arg(&link).arg("--config").arg(repo().join("config/sim/wrist.toml")).args(["--seed", &a.seed.to_string()]),
+        Command::new(bin.join("dxl-sim"))
+            .arg("--link")
+            .arg(&link)
+            .arg("--config")
+            .arg(repo().join("config/sim/wrist.toml"))
+            .args(["--seed", &a.seed.to_string()]),
         &tx,
     )?;
     wait_for(&rx, "dxl-sim", "link=", Duration::from_secs(10)).ok_or("dxl-sim did not come up")?;
-    let mut daemon = spawn("npidd", Command::new(bin.join("npidd")).arg("--config").arg(&daemon_cfg), &tx)?;
+    let mut daemon =
+        spawn("npidd", Command::new(bin.join("npidd")).arg("--config").arg(&daemon_cfg), &tx)?;
     let services = Services::new(&prefix)?;
     let client = Client::new(&services, ipc::node::<ipc::Ipc>("npid-demo")?);
     let up = Instant::now();
@@ -184,10 +224,29 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    let mut supervisor = spawn("npid-supervisor", Command::new(bin.join("npid-supervisor")).arg("--config").arg(&daemon_cfg), &tx)?;
-    let mut logger = spawn("npid-logger", Command::new(bin.join("npid-logger")).arg("--config").arg(&daemon_cfg).arg("--out").arg(&out), &tx)?;
-    wait_for(&rx, "npid-logger", "attached", Duration::from_secs(20)).ok_or("the logger did not attach")?;
-    println!("processes: dxl-sim {}, npidd {}, npid-supervisor {}, npid-logger {} (IPC prefix {prefix})", sim.child.id(), daemon.child.id(), supervisor.child.id(), logger.child.id());
+    let mut supervisor = spawn(
+        "npid-supervisor",
+        Command::new(bin.join("npid-supervisor")).arg("--config").arg(&daemon_cfg),
+        &tx,
+    )?;
+    let mut logger = spawn(
+        "npid-logger",
+        Command::new(bin.join("npid-logger"))
+            .arg("--config")
+            .arg(&daemon_cfg)
+            .arg("--out")
+            .arg(&out),
+        &tx,
+    )?;
+    wait_for(&rx, "npid-logger", "attached", Duration::from_secs(20))
+        .ok_or("the logger did not attach")?;
+    println!(
+        "processes: dxl-sim {}, npidd {}, npid-supervisor {}, npid-logger {} (IPC prefix {prefix})",
+        sim.child.id(),
+        daemon.child.id(),
+        supervisor.child.id(),
+        logger.child.id()
+    );
 
     let ctl = client.control_client()?;
     let mut spec = ReferenceSpec::default();
@@ -227,13 +286,19 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
             }
         }
         while let Ok((who, line)) = rx.try_recv() {
-            if who == "npid-supervisor" && (line.contains("breach") || line.contains("dead")) || line.starts_with("! ") && line.contains("ERROR") {
+            if who == "npid-supervisor" && (line.contains("breach") || line.contains("dead"))
+                || line.starts_with("! ") && line.contains("ERROR")
+            {
                 println!("[{who}] {line}");
             }
         }
         if INTERRUPTED.load(Ordering::Relaxed) {
             println!("\ninterrupted: stopping the run");
-            let _ = client.request(&ctl, ControlRequest::new(ControlKind::Stop, 2), Duration::from_secs(10));
+            let _ = client.request(
+                &ctl,
+                ControlRequest::new(ControlKind::Stop, 2),
+                Duration::from_secs(10),
+            );
             outcome = "interrupted";
             break;
         }
@@ -281,7 +346,11 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     sim.wait(Duration::from_secs(5));
     let _ = std::fs::remove_dir_all(&scratch);
     let finished = finished.ok_or("the logger did not report the finished run")?;
-    let dir = finished.split_whitespace().find_map(|w| w.strip_prefix("dir=")).map(PathBuf::from).ok_or("the logger did not say where the run is")?;
+    let dir = finished
+        .split_whitespace()
+        .find_map(|w| w.strip_prefix("dir="))
+        .map(PathBuf::from)
+        .ok_or("the logger did not say where the run is")?;
     // The effective configuration, software version and seed beside the logger's files.
     std::fs::write(dir.join("controller.toml"), ctl_cfg.to_toml_string())?;
     let meta = serde_json::json!({
@@ -298,21 +367,40 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
         "gaps_seen_by_demo": gaps,
     });
     std::fs::write(dir.join("run.json"), serde_json::to_string_pretty(&meta)? + "\n")?;
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json"))?)?;
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json"))?)?;
     println!("run {run_id} {outcome}; files in {}:", dir.display());
-    for f in ["samples.csv", "summary.json", "overview.png", "overview.svg", "controller.toml", "run.json"] {
+    for f in [
+        "samples.csv",
+        "summary.json",
+        "overview.png",
+        "overview.svg",
+        "controller.toml",
+        "run.json",
+    ] {
         println!("  {}", dir.join(f).display());
     }
     print_table(&summary);
     Ok(())
 }
 
-fn wait_for(rx: &mpsc::Receiver<(&'static str, String)>, who: &str, what: &str, timeout: Duration) -> Option<String> {
+fn wait_for(
+    rx: &mpsc::Receiver<(&'static str, String)>,
+    who: &str,
+    what: &str,
+    timeout: Duration,
+) -> Option<String> {
     let end = Instant::now() + timeout;
     while let Some(left) = end.checked_duration_since(Instant::now()) {
         match rx.recv_timeout(left) {
             Ok((w, line)) if w == who && line.contains(what) => return Some(line),
-            Ok((w, line)) if line.starts_with("! ") && !line.contains("Config::global_config") && !line.contains("No config file") => eprintln!("[{w}] {}", &line[2..]),
+            Ok((w, line))
+                if line.starts_with("! ")
+                    && !line.contains("Config::global_config")
+                    && !line.contains("No config file") =>
+            {
+                eprintln!("[{w}] {}", &line[2..])
+            }
             Ok(_) => {}
             Err(_) => return None,
         }
@@ -330,7 +418,14 @@ fn drain(rx: &mpsc::Receiver<(&'static str, String)>) {
 fn print_table(s: &serde_json::Value) {
     let m = &s["metrics"];
     let f = |k: &str| m[k].as_f64().map_or("-".into(), |v| format!("{v:.3}"));
-    let published = [("mae_deg", 1.054), ("rmse_deg", 1.283), ("p95_deg", 2.145), ("max_deg", 6.530), ("u_sat_ratio", 0.012), ("zeta_growth", 0.194)];
+    let published = [
+        ("mae_deg", 1.054),
+        ("rmse_deg", 1.283),
+        ("p95_deg", 2.145),
+        ("max_deg", 6.530),
+        ("u_sat_ratio", 0.012),
+        ("zeta_growth", 0.194),
+    ];
     println!("\n{:<16}{:>12}{:>22}", "metric", "this run", "published (hardware)");
     for (k, p) in published {
         println!("{k:<16}{:>12}{p:>22.3}", f(k));
@@ -339,7 +434,9 @@ fn print_table(s: &serde_json::Value) {
         println!("{k:<16}{:>12}", f(k));
     }
     let t = &s["timing"]["wake_lateness_ns"];
-    if let (Some(p50), Some(p99), Some(max)) = (t["p50"].as_f64(), t["p99"].as_f64(), t["max"].as_f64()) {
+    if let (Some(p50), Some(p99), Some(max)) =
+        (t["p50"].as_f64(), t["p99"].as_f64(), t["max"].as_f64())
+    {
         println!("{:<16}{:>12}", "lateness p50", format!("{:.0} us", p50 / 1e3));
         println!("{:<16}{:>12}", "lateness p99", format!("{:.0} us", p99 / 1e3));
         println!("{:<16}{:>12}", "lateness max", format!("{:.0} us", max / 1e3));

@@ -110,7 +110,8 @@ enum Default {
 }
 
 pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
-    let text = std::fs::read_to_string(&a.file).map_err(|e| format!("{}: cannot read: {e}", a.file.display()))?;
+    let text = std::fs::read_to_string(&a.file)
+        .map_err(|e| format!("{}: cannot read: {e}", a.file.display()))?;
     let src = a.file.display().to_string();
     let (params, what) = source_params(&text).map_err(|e| format!("{src}: {e}"))?;
     let (toml_text, notes) = to_config(&params, &src)?;
@@ -128,7 +129,9 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     }
     let out = format!("{header}\n{toml_text}");
     match a.out {
-        Some(p) => std::fs::write(&p, out).map_err(|e| format!("{}: cannot write: {e}", p.display()))?,
+        Some(p) => {
+            std::fs::write(&p, out).map_err(|e| format!("{}: cannot write: {e}", p.display()))?
+        }
         None => print!("{out}"),
     }
     Ok(())
@@ -208,21 +211,26 @@ fn shell_words(s: &str) -> Vec<String> {
 fn parse_command(cmd: &str) -> Result<Map<String, Value>, String> {
     let words = shell_words(cmd);
     let mut map = Map::new();
-    let mut i = words.iter().position(|w| w.starts_with("--")).ok_or("no --options in the command")?;
+    let mut i =
+        words.iter().position(|w| w.starts_with("--")).ok_or("no --options in the command")?;
     while i < words.len() {
         let w = &words[i];
-        let key = w.strip_prefix("--").ok_or_else(|| format!("unexpected word {w:?}"))?.replace('-', "_");
+        let key =
+            w.strip_prefix("--").ok_or_else(|| format!("unexpected word {w:?}"))?.replace('-', "_");
         let next = words.get(i + 1).filter(|n| !n.starts_with("--"));
         match next {
             Some(v) => {
-                let value = v.parse::<f64>().map(Value::from).unwrap_or_else(|_| Value::String(v.clone()));
+                let value =
+                    v.parse::<f64>().map(Value::from).unwrap_or_else(|_| Value::String(v.clone()));
                 map.insert(key, value);
                 i += 2;
             }
             None => {
                 // A bare flag; `--no-x` sets x = false.
                 match key.strip_prefix("no_") {
-                    Some(k) if k != "set_current_mode" => map.insert(k.to_string(), Value::Bool(false)),
+                    Some(k) if k != "set_current_mode" => {
+                        map.insert(k.to_string(), Value::Bool(false))
+                    }
                     _ => map.insert(key, Value::Bool(true)),
                 };
                 i += 1;
@@ -253,7 +261,10 @@ fn to_toml(key: &str, v: &Value) -> Result<Option<toml::Value>, String> {
 }
 
 /// Builds and validates the config; returns its TOML and the notes to report.
-fn to_config(params: &Map<String, Value>, src: &str) -> Result<(String, Vec<String>), Box<dyn Error>> {
+fn to_config(
+    params: &Map<String, Value>,
+    src: &str,
+) -> Result<(String, Vec<String>), Box<dyn Error>> {
     let mut root = toml::Table::new();
     let mut notes = Vec::new();
     for (section, key, default) in KNOWN {
@@ -276,7 +287,9 @@ fn to_config(params: &Map<String, Value>, src: &str) -> Result<(String, Vec<Stri
             },
         };
         if let Some(v) = value {
-            let t = root.entry(section.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            let t = root
+                .entry(section.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
             t.as_table_mut().expect("section is a table").insert(key.to_string(), v);
         }
     }
@@ -303,7 +316,10 @@ fn to_config(params: &Map<String, Value>, src: &str) -> Result<(String, Vec<Stri
         }
     }
     if !kept.is_empty() {
-        notes.push(format!("companion keys with no meaning for this controller, kept under [companion]: {}", kept.join(", ")));
+        notes.push(format!(
+            "companion keys with no meaning for this controller, kept under [companion]: {}",
+            kept.join(", ")
+        ));
     }
     if !companion.is_empty() {
         root.insert("companion".into(), toml::Value::Table(companion));

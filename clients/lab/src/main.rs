@@ -7,7 +7,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "npid", version, about = "NPID controller tools: log replay, virtual-time runs, config import")]
+#[command(
+    name = "npid",
+    version,
+    about = "NPID controller tools: log replay, virtual-time runs, config import"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -20,7 +20,13 @@ pub fn metrics_context(cfg: &Config) -> MetricsContext {
 /// `npid-logger`): `t`, `q_meas_rad`, the companion's internal columns (same names and units),
 /// `present_current_raw`, then our additions (register values, the rounded goal, the saturation
 /// and trip flags). NPID-only columns are left out for PID laws.
-pub fn write_samples(path: &Path, cfg: &Config, samples: &[Sample], registers: &[PresentBlock], goals: &[i16]) -> Result<(), Box<dyn Error>> {
+pub fn write_samples(
+    path: &Path,
+    cfg: &Config,
+    samples: &[Sample],
+    registers: &[PresentBlock],
+    goals: &[i16],
+) -> Result<(), Box<dyn Error>> {
     let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut w = SampleCsv::new(BufWriter::new(file), cfg.to_params(), false, &[])?;
     for (k, s) in samples.iter().enumerate() {

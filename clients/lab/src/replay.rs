@@ -29,10 +29,12 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     let cfg = Config::load(&a.config)?;
-    let text = std::fs::read_to_string(&a.log).map_err(|e| format!("{}: cannot read: {e}", a.log.display()))?;
+    let text = std::fs::read_to_string(&a.log)
+        .map_err(|e| format!("{}: cannot read: {e}", a.log.display()))?;
     let log = Log::parse(&text).map_err(|e| format!("{}: {e}", a.log.display()))?;
     let stamps = if a.raw_t { TimeStamps::Logged } else { TimeStamps::Refined };
-    let report = replay_with(&cfg.to_params(), &log, &a.force, stamps).map_err(|e| format!("{}: {e}", a.log.display()))?;
+    let report = replay_with(&cfg.to_params(), &log, &a.force, stamps)
+        .map_err(|e| format!("{}: {e}", a.log.display()))?;
     let mut columns = Map::new();
     for (name, d) in &report.columns {
         columns.insert(name.to_string(), json!({"max_abs_dev": d.max_abs_dev, "row": d.row}));

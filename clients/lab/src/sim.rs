@@ -70,7 +70,9 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
         Some(p) => JointParams::load(p)?,
         None => fitted_wrist(),
     };
-    let model = Model::from_name(&a.model).ok_or_else(|| format!("--model {}: unknown (XM430-W350, XM430-W210, XH430-W350, XH430-W210)", a.model))?;
+    let model = Model::from_name(&a.model).ok_or_else(|| {
+        format!("--model {}: unknown (XM430-W350, XM430-W210, XH430-W350, XH430-W210)", a.model)
+    })?;
     let duration = a.duration.unwrap_or(cfg.run.duration);
     if !(duration.is_finite() && duration > 0.0 && duration <= 86_400.0) {
         return Err(format!("--duration {duration}: outside (0, 86400] s").into());
@@ -98,10 +100,17 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
         "metrics": metrics,
     });
     let summary_path = a.out.join("summary.json");
-    std::fs::write(&summary_path, serde_json::to_string_pretty(&summary)? + "\n").map_err(|e| format!("{}: {e}", summary_path.display()))?;
+    std::fs::write(&summary_path, serde_json::to_string_pretty(&summary)? + "\n")
+        .map_err(|e| format!("{}: {e}", summary_path.display()))?;
     let mut out = std::io::stdout().lock();
     output::print_metrics(&mut out, &metrics)?;
-    writeln!(out, "virtual {:.1} s in {:.1} ms wall ({:.0}x real time)", duration, r.wall.as_secs_f64() * 1e3, duration / r.wall.as_secs_f64())?;
+    writeln!(
+        out,
+        "virtual {:.1} s in {:.1} ms wall ({:.0}x real time)",
+        duration,
+        r.wall.as_secs_f64() * 1e3,
+        duration / r.wall.as_secs_f64()
+    )?;
     if let Some(t) = &r.trip {
         writeln!(out, "guard trip: {t}")?;
     }
@@ -112,18 +121,33 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
 /// The embedded default plant: the NED3 Pro wrist fitted to the published hardware logs.
 pub fn fitted_wrist() -> JointParams {
     const TEXT: &str = include_str!("../../../config/plant/ned3pro-wrist.toml");
-    JointParams::from_toml_str(TEXT, "config/plant/ned3pro-wrist.toml (built in)").expect("the shipped plant file is valid")
+    JointParams::from_toml_str(TEXT, "config/plant/ned3pro-wrist.toml (built in)")
+        .expect("the shipped plant file is valid")
 }
 
 /// The closed loop in virtual time. Public for the benchmark and the tuner.
-pub fn simulate(cfg: &Config, plant_params: JointParams, model: Model, id: u8, seed: u64, duration: f64, initial_deg: f64) -> Result<SimRun, Box<dyn Error>> {
+pub fn simulate(
+    cfg: &Config,
+    plant_params: JointParams,
+    model: Model,
+    id: u8,
+    seed: u64,
+    duration: f64,
+    initial_deg: f64,
+) -> Result<SimRun, Box<dyn Error>> {
     let joint = Joint::try_new(plant_params, seed, initial_deg.to_radians())?;
     let vb = VirtualBus::new(Bus::new(vec![Device::new(id, model, joint)], seed));
     let rt = tokio::runtime::Builder::new_current_thread().enable_time().build()?;
     rt.block_on(closed_loop(cfg, &vb, model, id, duration))
 }
 
-async fn closed_loop(cfg: &Config, vb: &VirtualBus<Joint>, model: Model, id: u8, duration: f64) -> Result<SimRun, Box<dyn Error>> {
+async fn closed_loop(
+    cfg: &Config,
+    vb: &VirtualBus<Joint>,
+    model: Model,
+    id: u8,
+    duration: f64,
+) -> Result<SimRun, Box<dyn Error>> {
     let mut m: Master<VirtualPort<Joint>> = Master::new(vb.port(), 1_000_000);
     let started = Instant::now();
     sequence::identify(&mut m, id, Some(model)).await?;
@@ -140,7 +164,8 @@ async fn closed_loop(cfg: &Config, vb: &VirtualBus<Joint>, model: Model, id: u8,
         sequence::precentre(&mut m, id, &pre, &mut Advance(vb)).await?;
     }
     // Watchdog 5 = 100 ms: more than two periods at 24 Hz.
-    sequence::enter_current_mode(&mut m, id, CurrentMode { return_delay: 0, bus_watchdog: 5 }).await?;
+    sequence::enter_current_mode(&mut m, id, CurrentMode { return_delay: 0, bus_watchdog: 5 })
+        .await?;
 
     let params = cfg.to_params();
     let dt = 1.0 / params.rate;
@@ -154,7 +179,12 @@ async fn closed_loop(cfg: &Config, vb: &VirtualBus<Joint>, model: Model, id: u8,
     for k in 0..n {
         m.sync_read(PRESENT_BLOCK.0, PRESENT_BLOCK.1, &[id], &mut block).await?;
         let p = PresentBlock::decode(&block);
-        let meas = Measurement { t: k as f64 * dt, q: p.position_rad(), qd_raw: p.velocity_rad_s(), present_current_raw: Some(p.current as f64) };
+        let meas = Measurement {
+            t: k as f64 * dt,
+            q: p.position_rad(),
+            qd_raw: p.velocity_rad_s(),
+            present_current_raw: Some(p.current as f64),
+        };
         let s = ctl.step(&meas)?;
         registers.push(p);
         match s.goal_register() {

@@ -45,7 +45,9 @@ fn replay_prints_the_fixed_json() {
         assert!(dev <= tol, "{name}: {dev}");
         assert!(d["row"].as_u64().unwrap() < 1080);
     }
-    assert!(cols.contains_key("zeta") && cols.contains_key("u_cmd") && cols.contains_key("psi_dot"));
+    assert!(
+        cols.contains_key("zeta") && cols.contains_key("u_cmd") && cols.contains_key("psi_dot")
+    );
 }
 
 fn replay_json(config: &str, log: &str, extra: &[&str]) -> serde_json::Value {
@@ -92,7 +94,11 @@ fn replay_without_force_holds_every_column_on_both_logs() {
         // --raw-t: t exactly as printed. Only these exceed their tolerance (tests/replay.rs).
         let v = replay_json(config, log, &["--raw-t"]);
         assert_eq!(v["time_stamps"], "logged");
-        assert_eq!(over_tolerance(&v), ["current_from_u_raw", "goal_current_raw", "psi_dot"], "{config}");
+        assert_eq!(
+            over_tolerance(&v),
+            ["current_from_u_raw", "goal_current_raw", "psi_dot"],
+            "{config}"
+        );
     }
 }
 
@@ -100,7 +106,13 @@ fn replay_without_force_holds_every_column_on_both_logs() {
 fn replay_of_a_malformed_log_fails_naming_the_row() {
     let log = tmp("bad.csv");
     std::fs::write(&log, "t,q_meas_rad,qd_meas_rad_s\n0,2.4,0\n0.04,2.4,x\n").unwrap();
-    let out = bin().args(["replay", "--config"]).arg(repo("config/headline.toml")).arg("--log").arg(&log).output().unwrap();
+    let out = bin()
+        .args(["replay", "--config"])
+        .arg(repo("config/headline.toml"))
+        .arg("--log")
+        .arg(&log)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("row 1") && err.contains("qd_meas_rad_s"), "{err}");
@@ -109,12 +121,25 @@ fn replay_of_a_malformed_log_fails_naming_the_row() {
 #[test]
 fn bad_config_fails_naming_file_and_key() {
     let cfg = tmp("bad.toml");
-    let text = std::fs::read_to_string(repo("config/headline.toml")).unwrap().replace("max_current_raw = 39.0", "max_current_raw = 5000.0");
+    let text = std::fs::read_to_string(repo("config/headline.toml"))
+        .unwrap()
+        .replace("max_current_raw = 39.0", "max_current_raw = 5000.0");
     std::fs::write(&cfg, text).unwrap();
-    let out = bin().args(["replay", "--config"]).arg(&cfg).arg("--log").arg(companion("data/best_results/raw/nuss_break_c12a_300.csv")).output().unwrap();
+    let out = bin()
+        .args(["replay", "--config"])
+        .arg(&cfg)
+        .arg("--log")
+        .arg(companion("data/best_results/raw/nuss_break_c12a_300.csv"))
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bad.toml") && err.contains("deploy.max_current_raw") && err.contains("[1, 2047]"), "{err}");
+    assert!(
+        err.contains("bad.toml")
+            && err.contains("deploy.max_current_raw")
+            && err.contains("[1, 2047]"),
+        "{err}"
+    );
 }
 
 fn import(src: &PathBuf) -> (String, String) {
@@ -129,21 +154,36 @@ fn import_of_the_run_command_matches_headline_toml() {
     let shipped = std::fs::read_to_string(repo("config/headline.toml")).unwrap();
     let strip = |s: &str| s.lines().filter(|l| !l.starts_with('#')).collect::<Vec<_>>().join("\n");
     assert_eq!(strip(&toml_text), strip(&shipped));
-    assert!(toml_text.contains("gamma_link = 1.1824623105") && toml_text.contains("predict_horizon_sec = 0.0056165844"));
+    assert!(
+        toml_text.contains("gamma_link = 1.1824623105")
+            && toml_text.contains("predict_horizon_sec = 0.0056165844")
+    );
 }
 
 #[test]
 fn import_of_best_json_keeps_companion_keys_and_reports_them() {
-    let (toml_text, err) = import(&companion("data/optuna_trials/nuss_optuna_break_baseline_best.json"));
-    assert!(toml_text.contains("\n[companion]\n") && toml_text.contains("disturb_mode = \"mixed\""));
-    assert!(toml_text.contains("rbf_nodes = 11\n") && toml_text.contains("command_sign = -1\n"), "integers stored as floats");
+    let (toml_text, err) =
+        import(&companion("data/optuna_trials/nuss_optuna_break_baseline_best.json"));
+    assert!(
+        toml_text.contains("\n[companion]\n") && toml_text.contains("disturb_mode = \"mixed\"")
+    );
+    assert!(
+        toml_text.contains("rbf_nodes = 11\n") && toml_text.contains("command_sign = -1\n"),
+        "integers stored as floats"
+    );
     assert!(err.contains("[companion]") && err.contains("pulse_current_raw_max"), "{err}");
     // And the result loads as a config.
     let p = tmp("imported.toml");
     std::fs::write(&p, &toml_text).unwrap();
     npid::config::Config::load(&p).unwrap();
     // best_attrs.params only.
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(companion("data/optuna_trials/nussbaum_plus_optuna_20260409_best.json")).unwrap()).unwrap();
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(companion(
+            "data/optuna_trials/nussbaum_plus_optuna_20260409_best.json",
+        ))
+        .unwrap(),
+    )
+    .unwrap();
     let p = tmp("attrs.json");
     std::fs::write(&p, serde_json::json!({"best_attrs": json["best_attrs"]}).to_string()).unwrap();
     let (t, err) = import(&p);
@@ -154,7 +194,13 @@ fn import_of_best_json_keeps_companion_keys_and_reports_them() {
 #[test]
 fn import_refuses_out_of_range_values() {
     let p = tmp("bad.json");
-    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(companion("data/optuna_trials/nussbaum_plus_optuna_20260409_best.json")).unwrap()).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(companion(
+            "data/optuna_trials/nussbaum_plus_optuna_20260409_best.json",
+        ))
+        .unwrap(),
+    )
+    .unwrap();
     json["best_params"]["qd_lpf_alpha"] = serde_json::json!(2.0);
     std::fs::write(&p, json.to_string()).unwrap();
     let out = bin().arg("import").arg(&p).output().unwrap();

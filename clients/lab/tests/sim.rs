@@ -32,7 +32,10 @@ fn writes_a_superset_of_the_companion_columns_and_a_summary() {
     assert!(stdout.contains("MAE (deg)"), "{stdout}");
     let csv = std::fs::read_to_string(out.join("samples.csv")).unwrap();
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
-    let companion = std::fs::read_to_string(repo("../shared/data/companion/data/best_results/raw/nuss_break_c12a_300.csv")).unwrap();
+    let companion = std::fs::read_to_string(repo(
+        "../shared/data/companion/data/best_results/raw/nuss_break_c12a_300.csv",
+    ))
+    .unwrap();
     for col in companion.lines().next().unwrap().split(',') {
         assert!(header.contains(&col), "samples.csv lacks the companion column {col}");
     }
@@ -46,11 +49,25 @@ fn writes_a_superset_of_the_companion_columns_and_a_summary() {
         assert_eq!(f.len(), header.len());
         let g: f64 = f[gi].parse().unwrap();
         let reg: f64 = f[ri].parse().unwrap();
-        assert!((g.round() - reg).abs() < 1e-9 || (g.abs() - 0.5).abs() < 1e-6, "goal {g} written as {reg}");
+        assert!(
+            (g.round() - reg).abs() < 1e-9 || (g.abs() - 0.5).abs() < 1e-6,
+            "goal {g} written as {reg}"
+        );
     }
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     let m = &summary["metrics"];
-    for key in ["mae_deg", "rmse_deg", "p95_deg", "max_deg", "u_sat_ratio", "zeta_growth", "cross", "span_ratio", "correlation"] {
+    for key in [
+        "mae_deg",
+        "rmse_deg",
+        "p95_deg",
+        "max_deg",
+        "u_sat_ratio",
+        "zeta_growth",
+        "cross",
+        "span_ratio",
+        "correlation",
+    ] {
         assert!(!m[key].is_null(), "summary lacks metrics.{key}: {m}");
     }
     assert_eq!(summary["seed"], 3);
@@ -76,7 +93,8 @@ fn the_controller_acts_on_the_joint() {
     let out = out_dir("acts");
     let r = sim("config/headline.toml", 1, 20.0, &out);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     let m = &summary["metrics"];
     assert!(m["effort_ratio"].as_f64().unwrap() > 0.01, "{m}");
     assert!(m["correlation"].as_f64().unwrap() > 0.3, "{m}");

@@ -97,9 +97,18 @@ impl Context {
 
     /// Inferred from a run's rows (no `--config`, or the joint is not in it).
     pub fn infer(rows: &[Row]) -> Context {
-        let mut notes = vec!["no controller config for this joint (--config): context inferred from the stream".to_string()];
-        let sat: Vec<f64> = rows.iter().filter(|r| r.saturated).map(|r| r.u_cmd.abs()).filter(|x| x.is_finite()).collect();
-        let u_max = rows.iter().map(|r| r.u_cmd.abs()).filter(|x| x.is_finite()).fold(0.0, f64::max);
+        let mut notes = vec![
+            "no controller config for this joint (--config): context inferred from the stream"
+                .to_string(),
+        ];
+        let sat: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.saturated)
+            .map(|r| r.u_cmd.abs())
+            .filter(|x| x.is_finite())
+            .collect();
+        let u_max =
+            rows.iter().map(|r| r.u_cmd.abs()).filter(|x| x.is_finite()).fold(0.0, f64::max);
         let max_control = if let Some(m) = sat.iter().copied().reduce(f64::max) {
             notes.push("max_control = max |u_cmd| over saturated samples".into());
             m
@@ -107,12 +116,19 @@ impl Context {
             notes.push("max_control = max |u_cmd| (no saturated sample: a lower bound; u_activity_ratio is an upper bound)".into());
             u_max
         };
-        let g_max = rows.iter().map(|r| r.goal_current_raw.abs()).filter(|x| x.is_finite()).fold(0.0, f64::max);
+        let g_max = rows
+            .iter()
+            .map(|r| r.goal_current_raw.abs())
+            .filter(|x| x.is_finite())
+            .fold(0.0, f64::max);
         notes.push("max_current_raw = max |goal_current_raw| (a lower bound; effort_ratio is an upper bound)".into());
         let frequency_hz = estimate_frequency(rows);
         match frequency_hz {
-            Some(f) => notes.push(format!("frequency_hz = {f:.4} from the zero crossings of q_ref about its mean")),
-            None => notes.push("no periodic reference found: amplitude ratio and phase lag left out".into()),
+            Some(f) => notes.push(format!(
+                "frequency_hz = {f:.4} from the zero crossings of q_ref about its mean"
+            )),
+            None => notes
+                .push("no periodic reference found: amplitude ratio and phase lag left out".into()),
         }
         let zeta0 = rows.first().map_or(f64::NAN, |r| r.zeta);
         notes.push("zeta0 (plot line) = zeta of the first sample received".into());
@@ -134,12 +150,17 @@ impl Context {
 /// The reference frequency from the zero crossings of q_ref about its mean (None when fewer than
 /// three crossings).
 pub fn estimate_frequency(rows: &[Row]) -> Option<f64> {
-    let q: Vec<(f64, f64)> = rows.iter().filter(|r| r.q_ref.is_finite() && r.t.is_finite()).map(|r| (r.t, r.q_ref)).collect();
+    let q: Vec<(f64, f64)> = rows
+        .iter()
+        .filter(|r| r.q_ref.is_finite() && r.t.is_finite())
+        .map(|r| (r.t, r.q_ref))
+        .collect();
     if q.len() < 8 {
         return None;
     }
     let m = q.iter().map(|x| x.1).sum::<f64>() / q.len() as f64;
-    let span = q.iter().map(|x| x.1).fold(f64::NEG_INFINITY, f64::max) - q.iter().map(|x| x.1).fold(f64::INFINITY, f64::min);
+    let span = q.iter().map(|x| x.1).fold(f64::NEG_INFINITY, f64::max)
+        - q.iter().map(|x| x.1).fold(f64::INFINITY, f64::min);
     if !(span > 1e-6) {
         return None;
     }
@@ -184,7 +205,10 @@ mod tests {
 
     #[test]
     fn the_reference_frequency_is_inferred_from_zero_crossings() {
-        let rows: Vec<Row> = (0..2400).map(|k| k as f64 / 24.0).map(|t| row(t, 2.44 + 0.17 * (std::f64::consts::TAU * 0.05 * t).sin())).collect();
+        let rows: Vec<Row> = (0..2400)
+            .map(|k| k as f64 / 24.0)
+            .map(|t| row(t, 2.44 + 0.17 * (std::f64::consts::TAU * 0.05 * t).sin()))
+            .collect();
         let f = estimate_frequency(&rows).unwrap();
         assert!((f - 0.05).abs() < 1e-3, "{f}");
         let flat: Vec<Row> = (0..100).map(|k| row(k as f64, 1.0)).collect();

@@ -31,8 +31,20 @@ struct JointState {
 /// What happened, for the caller to report.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Note {
-    Started { joint: String, run_id: u64, dir: PathBuf },
-    Finished { joint: String, run_id: u64, dir: PathBuf, samples: u64, lost: Option<u64>, complete: bool, cause: &'static str },
+    Started {
+        joint: String,
+        run_id: u64,
+        dir: PathBuf,
+    },
+    Finished {
+        joint: String,
+        run_id: u64,
+        dir: PathBuf,
+        samples: u64,
+        lost: Option<u64>,
+        complete: bool,
+        cause: &'static str,
+    },
     Error(String),
 }
 
@@ -70,7 +82,10 @@ impl Engine {
     pub fn new(opts: Options, joints: &[String]) -> Self {
         Engine {
             opts,
-            joints: joints.iter().map(|n| JointState { name: n.clone(), splitter: Splitter::default(), rec: None }).collect(),
+            joints: joints
+                .iter()
+                .map(|n| JointState { name: n.clone(), splitter: Splitter::default(), rec: None })
+                .collect(),
             run_dirs: HashMap::new(),
             run_events: BTreeMap::new(),
             pending_end: HashMap::new(),
@@ -92,7 +107,8 @@ impl Engine {
         if let Some(d) = self.run_dirs.get(&run_id) {
             return d.clone();
         }
-        let t_run = if first.t_run_s.is_finite() && first.t_run_s >= 0.0 { first.t_run_s } else { 0.0 };
+        let t_run =
+            if first.t_run_s.is_finite() && first.t_run_s >= 0.0 { first.t_run_s } else { 0.0 };
         let base = run_dir_name(unix_now() - t_run, run_id);
         let mut dir = self.opts.out.join(&base);
         let mut k = 2;
@@ -114,7 +130,8 @@ impl Engine {
             let single = self.joints.len() == 1;
             let name = self.joints[j].name.clone();
             let dir = if single { run_dir } else { run_dir.join(&name) };
-            let cfg = self.opts.daemon.as_ref().and_then(|d| d.joints.iter().find(|c| c.name == name));
+            let cfg =
+                self.opts.daemon.as_ref().and_then(|d| d.joints.iter().find(|c| c.name == name));
             let (params, from_config) = match cfg {
                 Some(c) => (c.params.clone(), true),
                 None => (runlog::csv::fallback_params(f64::NAN, f64::NAN), false),
@@ -163,7 +180,9 @@ impl Engine {
             let run_id = r.run_id;
             let cause = match self.pending_end.get(&run_id) {
                 Some(&(deadline, reason)) if now >= deadline => Some(EndCause::Event { reason }),
-                _ if now.duration_since(r.last_sample_at) >= self.opts.stall_timeout => Some(EndCause::Stalled),
+                _ if now.duration_since(r.last_sample_at) >= self.opts.stall_timeout => {
+                    Some(EndCause::Stalled)
+                }
                 _ => None,
             };
             if let Some(c) = cause {
@@ -191,7 +210,12 @@ impl Engine {
     fn finish(&mut self, j: usize, cause: EndCause) {
         let Some(rec) = self.joints[j].rec.take() else { return };
         let name = self.joints[j].name.clone();
-        let ctx = match self.opts.daemon.as_ref().and_then(|d| d.joints.iter().find(|c| c.name == name).map(|c| (d, c))) {
+        let ctx = match self
+            .opts
+            .daemon
+            .as_ref()
+            .and_then(|d| d.joints.iter().find(|c| c.name == name).map(|c| (d, c)))
+        {
             Some((d, c)) => Context::from_config(d, c),
             None => Context::infer(&rec.rows),
         };

@@ -16,7 +16,11 @@ use logger::engine::{Engine, Note, Options};
 use logger::split::EndCause;
 
 #[derive(Parser, Debug)]
-#[command(name = "npid-logger", version, about = "Records npidd runs: samples CSV, JSON summary and plots per run")]
+#[command(
+    name = "npid-logger",
+    version,
+    about = "Records npidd runs: samples CSV, JSON summary and plots per run"
+)]
 struct Args {
     /// Service-name prefix of the daemon (default: the config's ipc.prefix, else `npid`).
     #[arg(long)]
@@ -92,7 +96,11 @@ fn main() {
         },
         None => None,
     };
-    let prefix = a.ipc_prefix.clone().or_else(|| daemon.as_ref().map(|d| d.prefix.clone())).unwrap_or_else(|| "npid".into());
+    let prefix = a
+        .ipc_prefix
+        .clone()
+        .or_else(|| daemon.as_ref().map(|d| d.prefix.clone()))
+        .unwrap_or_else(|| "npid".into());
     let services = match Services::new(&prefix) {
         Ok(s) => s,
         Err(e) => {

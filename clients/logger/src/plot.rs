@@ -55,7 +55,8 @@ pub fn render_svg(path: &Path, input: &PlotInput) -> Result<(), String> {
 
 /// Min/max decimation of (x, y) to at most `max` points, keeping order; NaN points dropped.
 pub fn decimate(xy: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
-    let v: Vec<(f64, f64)> = xy.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite()).collect();
+    let v: Vec<(f64, f64)> =
+        xy.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite()).collect();
     if v.len() <= max || max < 4 {
         return v;
     }
@@ -113,7 +114,11 @@ struct Panel<'a> {
     lines: Vec<(String, RGBColor, f64)>,
 }
 
-fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, x: (f64, f64), p: &Panel) -> Result<(), DynErr>
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    x: (f64, f64),
+    p: &Panel,
+) -> Result<(), DynErr>
 where
     DB::ErrorType: 'static,
 {
@@ -148,7 +153,12 @@ where
         }
         let c = *colour;
         chart
-            .draw_series(DashedLineSeries::new(vec![(x.0, *y), (x.1, *y)], 8, 5, c.stroke_width(1)))?
+            .draw_series(DashedLineSeries::new(
+                vec![(x.0, *y), (x.1, *y)],
+                8,
+                5,
+                c.stroke_width(1),
+            ))?
             .label(name.as_str())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(1)));
     }
@@ -162,7 +172,10 @@ where
     Ok(())
 }
 
-pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, input: &PlotInput) -> Result<(), DynErr>
+pub fn draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    input: &PlotInput,
+) -> Result<(), DynErr>
 where
     DB::ErrorType: 'static,
 {
@@ -171,10 +184,17 @@ where
     let panels = root.split_evenly((4, 1));
     let r = input.rows;
     let deg = |v: f64| v.to_degrees();
-    let col = |f: &dyn Fn(&Row) -> f64| decimate(&r.iter().map(|x| (x.t, f(x))).collect::<Vec<_>>(), MAX_POINTS);
-    let (mut x0, mut x1) = r.iter().map(|x| x.t).filter(|t| t.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| (a.min(t), b.max(t)));
+    let col = |f: &dyn Fn(&Row) -> f64| {
+        decimate(&r.iter().map(|x| (x.t, f(x))).collect::<Vec<_>>(), MAX_POINTS)
+    };
+    let (mut x0, mut x1) = r
+        .iter()
+        .map(|x| x.t)
+        .filter(|t| t.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| (a.min(t), b.max(t)));
     if !(x0.is_finite() && x1 > x0) {
-        (x0, x1) = (if x0.is_finite() { x0 } else { 0.0 }, if x0.is_finite() { x0 + 1.0 } else { 1.0 });
+        (x0, x1) =
+            (if x0.is_finite() { x0 } else { 0.0 }, if x0.is_finite() { x0 + 1.0 } else { 1.0 });
     }
     let blue = RGBColor(31, 119, 180);
     let orange = RGBColor(255, 127, 14);
@@ -189,14 +209,20 @@ where
             caption: "Position",
             y_label: "angle (deg)",
             // q_ref wide and light underneath, so it stays visible where q tracks it closely.
-            series: vec![("q_ref (deg)", RGBColor(170, 170, 170), col(&|x| deg(x.q_ref))), ("q (deg)", blue, col(&|x| deg(x.q)))],
+            series: vec![
+                ("q_ref (deg)", RGBColor(170, 170, 170), col(&|x| deg(x.q_ref))),
+                ("q (deg)", blue, col(&|x| deg(x.q))),
+            ],
             lines: vec![],
         },
         Panel {
             caption: "Tracking error",
             y_label: "e (deg)",
             series: vec![("e (deg)", blue, col(&|x| deg(x.e)))],
-            lines: vec![(format!("+P95 = {p95:.3} deg"), red, p95), (format!("-P95 = {:.3} deg", -p95), red, -p95)],
+            lines: vec![
+                (format!("+P95 = {p95:.3} deg"), red, p95),
+                (format!("-P95 = {:.3} deg", -p95), red, -p95),
+            ],
         },
         Panel {
             caption: "Current",
@@ -205,12 +231,18 @@ where
                 ("goal current (commanded, raw)", orange, col(&|x| x.goal_current_raw)),
                 ("present current (measured, raw)", blue, col(&|x| x.present_current_raw)),
             ],
-            lines: vec![(format!("+max_current_raw = {imax:.0}"), red, imax), (format!("-max_current_raw = {:.0}", -imax), red, -imax)],
+            lines: vec![
+                (format!("+max_current_raw = {imax:.0}"), red, imax),
+                (format!("-max_current_raw = {:.0}", -imax), red, -imax),
+            ],
         },
         Panel {
             caption: "Nussbaum gain and NN weights",
             y_label: "zeta, |psi_hat|",
-            series: vec![("zeta", purple, col(&|x| x.zeta)), ("|psi_hat|", green, col(&|x| x.psi_hat_norm))],
+            series: vec![
+                ("zeta", purple, col(&|x| x.zeta)),
+                ("|psi_hat|", green, col(&|x| x.psi_hat_norm)),
+            ],
             lines: vec![
                 (format!("zeta0 = {:.4}", input.zeta0), grey, input.zeta0),
                 ("pi/2".to_string(), red, std::f64::consts::FRAC_PI_2),
@@ -229,7 +261,9 @@ mod tests {
 
     #[test]
     fn decimation_keeps_extremes_and_bounds_the_count() {
-        let xy: Vec<(f64, f64)> = (0..100_000).map(|k| (k as f64, if k == 54_321 { 9.0 } else { (k as f64 * 0.01).sin() })).collect();
+        let xy: Vec<(f64, f64)> = (0..100_000)
+            .map(|k| (k as f64, if k == 54_321 { 9.0 } else { (k as f64 * 0.01).sin() }))
+            .collect();
         let d = decimate(&xy, 1000);
         assert!(d.len() <= 1000);
         assert!(d.iter().any(|p| p.1 == 9.0));

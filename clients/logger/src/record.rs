@@ -104,7 +104,12 @@ pub fn iso_utc(unix_s: f64) -> String {
     let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
     let (y, m, d) = civil_from_days(days);
     let ms = ((unix_s - secs as f64) * 1000.0).floor() as i64;
-    format!("{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{ms:03}Z", rem / 3600, rem % 3600 / 60, rem % 60)
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{ms:03}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
 }
 
 /// Days since 1970-01-01 to (year, month, day) (H. Hinnant's algorithm).
@@ -122,7 +127,9 @@ fn civil_from_days(z: i64) -> (i64, u32, u32) {
 }
 
 pub fn unix_now() -> f64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 pub struct RunRecorder {
@@ -144,10 +151,22 @@ pub struct RunRecorder {
 
 impl RunRecorder {
     /// Creates `dir` and its samples.csv (header written and flushed at once).
-    pub fn create(dir: &Path, joint: &str, begin: &Begin, params: ControllerParams, from_config: bool, wall_start_unix: f64) -> io::Result<Self> {
+    pub fn create(
+        dir: &Path,
+        joint: &str,
+        begin: &Begin,
+        params: ControllerParams,
+        from_config: bool,
+        wall_start_unix: f64,
+    ) -> io::Result<Self> {
         std::fs::create_dir_all(dir)?;
         let file = File::create(dir.join("samples.csv"))?;
-        let mut csv = SampleCsv::new(BufWriter::with_capacity(64 * 1024, file), params, true, &EXTRA_COLUMNS)?;
+        let mut csv = SampleCsv::new(
+            BufWriter::with_capacity(64 * 1024, file),
+            params,
+            true,
+            &EXTRA_COLUMNS,
+        )?;
         csv.flush()?;
         Ok(RunRecorder {
             run_id: begin.run_id,
@@ -212,21 +231,32 @@ impl RunRecorder {
 
     /// Closes the CSV and writes summary.json and the plots. `events` are the run's events as
     /// JSON, `timing` the daemon's last Timing window.
-    pub fn finish(mut self, cause: EndCause, ctx: Context, events: Vec<Json>, timing: Option<Timing>, prefix: &str) -> Result<PathBuf, String> {
+    pub fn finish(
+        mut self,
+        cause: EndCause,
+        ctx: Context,
+        events: Vec<Json>,
+        timing: Option<Timing>,
+        prefix: &str,
+    ) -> Result<PathBuf, String> {
         self.flush().map_err(|e| format!("{}: {e}", self.dir.display()))?;
         self.account.close(cause.upper_bound());
         let samples: Vec<Sample> = self.rows.iter().map(Row::sample).collect();
         let metrics = RunMetrics::compute(&samples, &ctx.metrics());
         drop(samples);
-        let complete = self.start == Start::Observed && cause.observed() && self.account.lost().is_some();
+        let complete =
+            self.start == Start::Observed && cause.observed() && self.account.lost().is_some();
         let (end_state, end_reason) = match cause {
             EndCause::StateLeftRunning { run_state, trip_reason, .. } => (
-                RunState::try_from(run_state).map_or_else(|v| v.to_string(), |r| r.name().to_string()),
-                TripReason::try_from(trip_reason).map_or_else(|v| v.to_string(), |r| r.name().to_string()),
+                RunState::try_from(run_state)
+                    .map_or_else(|v| v.to_string(), |r| r.name().to_string()),
+                TripReason::try_from(trip_reason)
+                    .map_or_else(|v| v.to_string(), |r| r.name().to_string()),
             ),
             EndCause::Event { reason } => (
                 "ended".to_string(),
-                TripReason::try_from(reason).map_or_else(|v| v.to_string(), |r| r.name().to_string()),
+                TripReason::try_from(reason)
+                    .map_or_else(|v| v.to_string(), |r| r.name().to_string()),
             ),
             _ => ("unknown".to_string(), "unknown".to_string()),
         };
@@ -278,7 +308,9 @@ impl RunRecorder {
         let text = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())? + "\n";
         let path = self.dir.join("summary.json");
         let tmp = self.dir.join("summary.json.tmp");
-        std::fs::write(&tmp, text).and_then(|_| std::fs::rename(&tmp, &path)).map_err(|e| format!("{}: {e}", path.display()))?;
+        std::fs::write(&tmp, text)
+            .and_then(|_| std::fs::rename(&tmp, &path))
+            .map_err(|e| format!("{}: {e}", path.display()))?;
         let title = format!(
             "{} run {} ({}){}",
             self.joint,

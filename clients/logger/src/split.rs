@@ -62,7 +62,10 @@ impl EndCause {
     }
     /// Whether the run's end was seen (the files hold the whole end of the run).
     pub fn observed(&self) -> bool {
-        matches!(self, EndCause::StateLeftRunning { .. } | EndCause::NextRun { .. } | EndCause::Event { .. })
+        matches!(
+            self,
+            EndCause::StateLeftRunning { .. } | EndCause::NextRun { .. } | EndCause::Event { .. }
+        )
     }
     /// The first seq after the run, when a sample bounds it.
     pub fn upper_bound(&self) -> Option<u64> {
@@ -125,7 +128,11 @@ impl Splitter {
                 return d;
             }
             let cause = if s.run_id == r {
-                EndCause::StateLeftRunning { run_state: s.run_state, trip_reason: s.trip_reason, seq: s.seq }
+                EndCause::StateLeftRunning {
+                    run_state: s.run_state,
+                    trip_reason: s.trip_reason,
+                    seq: s.seq,
+                }
             } else {
                 EndCause::NextRun { seq: s.seq }
             };
@@ -137,7 +144,9 @@ impl Splitter {
                 self.ignored_after_close += 1;
             } else {
                 let (start, lower_bound) = match self.prev {
-                    Some((pseq, prun, prunning)) if !(prun == s.run_id && prunning) => (Start::Observed, pseq + 1),
+                    Some((pseq, prun, prunning)) if !(prun == s.run_id && prunning) => {
+                        (Start::Observed, pseq + 1)
+                    }
                     _ if s.seq == 1 || s.t_run_s.abs() < 1e-3 => (Start::Observed, s.seq),
                     _ => (Start::JoinedMidRun, s.seq),
                 };
@@ -263,7 +272,8 @@ impl SeqAccount {
 
     /// The missed seqs, exactly, or None when seq anomalies make the count unproven.
     pub fn lost(&self) -> Option<u64> {
-        (self.anomalies == 0 && self.received + self.missed == self.expected()).then_some(self.missed)
+        (self.anomalies == 0 && self.received + self.missed == self.expected())
+            .then_some(self.missed)
     }
 }
 
@@ -327,21 +337,34 @@ mod tests {
         let runs = run(&v);
         assert_eq!(runs.len(), 3);
         assert_eq!((runs[0].0, runs[0].4, runs[0].1), (7, 5, Start::Observed));
-        assert_eq!(runs[0].2, Some(EndCause::StateLeftRunning { run_state: RunState::Stopped as u8, trip_reason: 0, seq: 9 }));
+        assert_eq!(
+            runs[0].2,
+            Some(EndCause::StateLeftRunning {
+                run_state: RunState::Stopped as u8,
+                trip_reason: 0,
+                seq: 9
+            })
+        );
         assert_eq!((runs[1].0, runs[1].4), (8, 4));
         assert_eq!(runs[1].2, Some(EndCause::NextRun { seq: 15 }));
         assert_eq!((runs[2].0, runs[2].4), (9, 2));
-        assert!(matches!(runs[2].2, Some(EndCause::StateLeftRunning { trip_reason, .. }) if trip_reason == TripReason::ZetaGuard as u8));
+        assert!(
+            matches!(runs[2].2, Some(EndCause::StateLeftRunning { trip_reason, .. }) if trip_reason == TripReason::ZetaGuard as u8)
+        );
         for r in &runs {
             assert_eq!(r.3.lost(), Some(0), "{r:?}");
             assert!(r.2.unwrap().observed());
         }
-        assert_eq!((runs[0].3.first_seq, runs[0].3.last_seq, runs[0].3.received), (Some(4), Some(8), 5));
+        assert_eq!(
+            (runs[0].3.first_seq, runs[0].3.last_seq, runs[0].3.received),
+            (Some(4), Some(8), 5)
+        );
     }
 
     #[test]
     fn joining_mid_run_is_reported_and_a_closed_run_does_not_reopen() {
-        let v: Vec<State> = (100..110).map(|s| st(s, 3, RunState::Running, s as f64 * 0.01)).collect();
+        let v: Vec<State> =
+            (100..110).map(|s| st(s, 3, RunState::Running, s as f64 * 0.01)).collect();
         let runs = run(&v);
         assert_eq!(runs.len(), 1);
         assert_eq!(runs[0].1, Start::JoinedMidRun);
@@ -373,11 +396,14 @@ mod tests {
         let runs = run(&v);
         assert_eq!(runs.len(), 1);
         let a = &runs[0].3;
-        assert_eq!(a.gaps, vec![
-            Gap { from: 10, to: 12, count: 3 },
-            Gap { from: 20, to: 20, count: 1 },
-            Gap { from: 39, to: 41, count: 3 },
-        ]);
+        assert_eq!(
+            a.gaps,
+            vec![
+                Gap { from: 10, to: 12, count: 3 },
+                Gap { from: 20, to: 20, count: 1 },
+                Gap { from: 39, to: 41, count: 3 },
+            ]
+        );
         assert_eq!(a.missed, 7);
         assert_eq!(a.lost(), Some(7));
         assert_eq!(a.received, 38 - 7);

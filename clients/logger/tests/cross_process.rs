@@ -80,10 +80,18 @@ fn check_plots(dir: &Path) {
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "overview.png is not a PNG");
     assert!(png.len() > 10_000, "overview.png is suspiciously small");
     let svg = std::fs::read_to_string(dir.join("overview.svg")).unwrap();
-    assert!(svg.trim_start().starts_with("<svg") && svg.trim_end().ends_with("</svg>"), "overview.svg is not an SVG document");
+    assert!(
+        svg.trim_start().starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
+        "overview.svg is not an SVG document"
+    );
     let (open, close) = (svg.matches("<text").count(), svg.matches("</text>").count());
-    assert!(open > 20 && open == close, "overview.svg text elements: {open} opened, {close} closed");
-    for label in ["Position", "Tracking error", "Current", "zeta0", "pi/2", "P95", "max_current_raw"] {
+    assert!(
+        open > 20 && open == close,
+        "overview.svg text elements: {open} opened, {close} closed"
+    );
+    for label in
+        ["Position", "Tracking error", "Current", "zeta0", "pi/2", "P95", "max_current_raw"]
+    {
         assert!(svg.contains(label), "overview.svg has no text {label:?}");
     }
 }
@@ -110,12 +118,26 @@ fn records_whole_runs_without_gaps() {
     assert!(lg.wait_timeout(Duration::from_secs(10)).expect("did not exit").success());
     for (k, dir) in dirs.iter().enumerate() {
         let name = dir.file_name().unwrap().to_string_lossy().to_string();
-        assert!(name.ends_with(&format!("-r{}", k + 1)) && name.len() == "yyyymmdd-hhmmss-r1".len(), "{name}");
+        assert!(
+            name.ends_with(&format!("-r{}", k + 1)) && name.len() == "yyyymmdd-hhmmss-r1".len(),
+            "{name}"
+        );
         let log = read_csv(&dir.join("samples.csv"));
         for c in COMPANION_COLUMNS {
-            assert!(log.columns.iter().any(|h| h == c), "samples.csv lacks the companion column {c}");
+            assert!(
+                log.columns.iter().any(|h| h == c),
+                "samples.csv lacks the companion column {c}"
+            );
         }
-        for c in ["seq", "t_mono_ns", "run_state", "trip_reason", "wake_lateness_ns", "cycle_time_ns", "bus_time_ns"] {
+        for c in [
+            "seq",
+            "t_mono_ns",
+            "run_state",
+            "trip_reason",
+            "wake_lateness_ns",
+            "cycle_time_ns",
+            "bus_time_ns",
+        ] {
             assert!(log.columns.iter().any(|h| h == c), "samples.csv lacks {c}");
         }
         let s = seqs(&log);
@@ -133,9 +155,24 @@ fn records_whole_runs_without_gaps() {
         assert_eq!(j["loss"]["gaps"].as_array().unwrap().len(), 0);
         let m = &j["metrics"];
         for key in [
-            "samples", "duration_s", "mae_deg", "rmse_deg", "p95_deg", "max_deg", "zeta_start", "zeta_end", "zeta_growth",
-            "zeta_dot_mean", "u_sat_ratio", "cross", "effort_ratio", "u_activity_ratio", "span_ratio", "amplitude_ratio",
-            "phase_lag_deg", "correlation",
+            "samples",
+            "duration_s",
+            "mae_deg",
+            "rmse_deg",
+            "p95_deg",
+            "max_deg",
+            "zeta_start",
+            "zeta_end",
+            "zeta_growth",
+            "zeta_dot_mean",
+            "u_sat_ratio",
+            "cross",
+            "effort_ratio",
+            "u_activity_ratio",
+            "span_ratio",
+            "amplitude_ratio",
+            "phase_lag_deg",
+            "correlation",
         ] {
             assert!(m.get(key).is_some(), "metrics lack {key}");
         }
@@ -143,13 +180,17 @@ fn records_whole_runs_without_gaps() {
         // The fake's error is 0.001 rad.
         assert!((m["mae_deg"].as_f64().unwrap() - 0.001f64.to_degrees()).abs() < 1e-6);
         assert_eq!(j["context"]["source"], "inferred");
-        assert!(j["context"]["notes"].as_array().unwrap().len() >= 3, "inferred values are explained");
+        assert!(
+            j["context"]["notes"].as_array().unwrap().len() >= 3,
+            "inferred values are explained"
+        );
         for key in ["p50", "p99", "p999", "max"] {
             assert_eq!(j["timing"]["wake_lateness_ns"][key], 1000.0, "{key}");
         }
         assert!(j["timing"]["cycle_time_ns"]["p50"].is_number());
         assert!(j["timing"]["bus_time_ns"]["p99"].is_number());
-        let kinds: Vec<&str> = j["events"].as_array().unwrap().iter().map(|e| e["kind"].as_str().unwrap()).collect();
+        let kinds: Vec<&str> =
+            j["events"].as_array().unwrap().iter().map(|e| e["kind"].as_str().unwrap()).collect();
         assert_eq!(kinds, ["RunStarted", "RunEnded"]);
         check_plots(dir);
     }
@@ -161,7 +202,23 @@ fn a_gap_in_the_stream_is_reported_exactly() {
     let out = out_dir("gap");
     let mut lg = logger(&p, &out);
     // Run 1 covers about seq 51..=251 at 100 Hz: three seqs are never published.
-    let _fk = fake(&p, &["--idle", "0.5", "--run-length", "2", "--runs", "1", "--skip-seq", "90", "--skip-seq", "91", "--skip-seq", "150"]);
+    let _fk = fake(
+        &p,
+        &[
+            "--idle",
+            "0.5",
+            "--run-length",
+            "2",
+            "--runs",
+            "1",
+            "--skip-seq",
+            "90",
+            "--skip-seq",
+            "91",
+            "--skip-seq",
+            "150",
+        ],
+    );
     let l = lg.expect("run-finished", Duration::from_secs(20)).0;
     assert_eq!(field(&l, "lost"), "3", "{l}");
     let dir = PathBuf::from(field(&l, "dir"));
@@ -169,8 +226,12 @@ fn a_gap_in_the_stream_is_reported_exactly() {
     assert_eq!(j["lost"], 3);
     assert_eq!(j["loss"]["missed"], 3);
     assert_eq!(j["loss"]["proven"], true);
-    let gaps: Vec<(u64, u64)> =
-        j["loss"]["gaps"].as_array().unwrap().iter().map(|g| (g["from"].as_u64().unwrap(), g["to"].as_u64().unwrap())).collect();
+    let gaps: Vec<(u64, u64)> = j["loss"]["gaps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| (g["from"].as_u64().unwrap(), g["to"].as_u64().unwrap()))
+        .collect();
     assert_eq!(gaps, [(90, 91), (150, 150)]);
     let s = seqs(&read_csv(&dir.join("samples.csv")));
     assert!(!s.contains(&90) && !s.contains(&91) && !s.contains(&150));
@@ -188,7 +249,10 @@ fn sigterm_mid_run_writes_incomplete_files_and_exits_0() {
     let dir = PathBuf::from(field(&l, "dir"));
     std::thread::sleep(Duration::from_millis(1500));
     lg.signal(Signal::SIGTERM);
-    assert!(lg.wait_timeout(Duration::from_secs(10)).expect("did not exit").success(), "npid-logger must exit 0 on SIGTERM");
+    assert!(
+        lg.wait_timeout(Duration::from_secs(10)).expect("did not exit").success(),
+        "npid-logger must exit 0 on SIGTERM"
+    );
     let j = summary(&dir);
     assert_eq!(j["complete"], false);
     assert_eq!(j["end"]["cause"], "signal");

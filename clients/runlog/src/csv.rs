@@ -13,10 +13,32 @@ use npid::{ControllerParams, Sample};
 /// (data/best_results/raw/nuss_break_c12a_300.csv), in its order. Every samples CSV contains
 /// each of these names.
 pub const COMPANION_COLUMNS: [&str; 26] = [
-    "t", "q_ref_rad", "q_meas_rad", "qd_ref_rad_s", "qd_meas_rad_s", "e_rad", "e_dot_rad_s", "e_int", "psi",
-    "psi_dot", "kappa_delta", "nussbaum_n", "zeta", "zeta_dot", "u_cmd", "u_aux", "u_robust", "u_fric",
-    "tail_activation", "max_control_eff", "current_from_u_raw", "goal_current_raw", "slew_boost",
-    "max_current_slew_eff_raw_s", "present_current_raw", "psi_hat_norm",
+    "t",
+    "q_ref_rad",
+    "q_meas_rad",
+    "qd_ref_rad_s",
+    "qd_meas_rad_s",
+    "e_rad",
+    "e_dot_rad_s",
+    "e_int",
+    "psi",
+    "psi_dot",
+    "kappa_delta",
+    "nussbaum_n",
+    "zeta",
+    "zeta_dot",
+    "u_cmd",
+    "u_aux",
+    "u_robust",
+    "u_fric",
+    "tail_activation",
+    "max_control_eff",
+    "current_from_u_raw",
+    "goal_current_raw",
+    "slew_boost",
+    "max_current_slew_eff_raw_s",
+    "present_current_raw",
+    "psi_hat_norm",
 ];
 
 /// Columns after the companion's internals: the registers of the cycle and our flags.
@@ -62,7 +84,12 @@ impl<W: Write> SampleCsv<W> {
     /// `all_columns`: write the NPID-only columns for a PID law too (as NaN from the sample);
     /// `false` leaves them out for PID laws, as `npid sim` does. `extras` are appended after
     /// [`REGISTER_COLUMNS`]; every row must then give exactly that many values.
-    pub fn new(mut w: W, params: ControllerParams, all_columns: bool, extras: &[&str]) -> io::Result<Self> {
+    pub fn new(
+        mut w: W,
+        params: ControllerParams,
+        all_columns: bool,
+        extras: &[&str],
+    ) -> io::Result<Self> {
         let npid_law = matches!(params.law, npid::Law::Npid(_));
         let cols: Vec<usize> = COLUMNS
             .iter()
@@ -142,8 +169,11 @@ impl<W: Write> SampleCsv<W> {
 /// config's structure with those two values replaced (NaN = unknown). Only the CSV getters read
 /// it; it is never used to run a controller.
 pub fn fallback_params(max_control: f64, max_current_slew: f64) -> ControllerParams {
-    let cfg = npid::config::Config::from_toml_str(include_str!("../../../config/headline.toml"), "config/headline.toml")
-        .expect("config/headline.toml is valid");
+    let cfg = npid::config::Config::from_toml_str(
+        include_str!("../../../config/headline.toml"),
+        "config/headline.toml",
+    )
+    .expect("config/headline.toml is valid");
     let mut p = cfg.to_params();
     match &mut p.law {
         npid::Law::Npid(n) => n.max_control = max_control,
@@ -162,7 +192,8 @@ mod tests {
         let p = fallback_params(0.05, 10.0);
         let mut csv = SampleCsv::new(Vec::new(), p, true, &["seq"]).unwrap();
         let s = Sample { t: 0.5, q: 2.4, ..Sample::default() };
-        csv.row(&s, &Registers { present_current_raw: -3, ..Registers::default() }, &[Value::U(7)]).unwrap();
+        csv.row(&s, &Registers { present_current_raw: -3, ..Registers::default() }, &[Value::U(7)])
+            .unwrap();
         let text = String::from_utf8(csv.into_inner()).unwrap();
         let log = npid::replay::Log::parse(&text).unwrap();
         for c in COMPANION_COLUMNS {
@@ -176,7 +207,10 @@ mod tests {
 
     #[test]
     fn companion_columns_match_the_published_log_when_present() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/companion/data/best_results/raw/nuss_break_c12a_300.csv");
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../../shared/data/companion/data/best_results/raw/nuss_break_c12a_300.csv"
+        );
         if let Ok(text) = std::fs::read_to_string(path) {
             let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
             assert_eq!(header, COMPANION_COLUMNS);

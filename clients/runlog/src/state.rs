@@ -34,7 +34,10 @@ pub fn to_sample(s: &State) -> Sample {
     let trip = is_tripped(s).then(|| {
         // A daemon-level reason (overrun, bus, ...) has no controller guard; Position stands in
         // with the reason kept in the CSV's trip_reason column.
-        let reason = TripReason::try_from(s.trip_reason).ok().and_then(guard_reason).unwrap_or(GuardReason::Position);
+        let reason = TripReason::try_from(s.trip_reason)
+            .ok()
+            .and_then(guard_reason)
+            .unwrap_or(GuardReason::Position);
         Trip { reason, value: nan, limit: nan }
     });
     let mut law = LawOutput::default();
@@ -65,7 +68,11 @@ pub fn to_sample(s: &State) -> Sample {
             psi_dot: s.psi_dot,
         },
         law,
-        current: Current { current_from_u_raw: s.current_from_u_raw, target_raw: nan, goal_current_raw: s.goal_current_raw },
+        current: Current {
+            current_from_u_raw: s.current_from_u_raw,
+            target_raw: nan,
+            goal_current_raw: s.goal_current_raw,
+        },
         present_current_raw: Some(s.present_current_raw as f64),
         trip,
     }
@@ -99,12 +106,19 @@ mod tests {
             ..State::default()
         };
         let s = to_sample(&st);
-        assert_eq!((s.t, s.q, s.reference.q_ref, s.errors.e, s.law.zeta), (1.5, 2.0, 2.1, 0.1, 0.9));
+        assert_eq!(
+            (s.t, s.q, s.reference.q_ref, s.errors.e, s.law.zeta),
+            (1.5, 2.0, 2.1, 0.1, 0.9)
+        );
         assert_eq!(s.current.goal_current_raw, -4.5);
         assert!(s.law.saturated);
         assert_eq!(s.present_current_raw, Some(-5.0));
         assert!(s.trip.is_none());
-        let tripped = State { run_state: RunState::Tripped as u8, trip_reason: TripReason::ZetaGuard as u8, ..st };
+        let tripped = State {
+            run_state: RunState::Tripped as u8,
+            trip_reason: TripReason::ZetaGuard as u8,
+            ..st
+        };
         assert_eq!(to_sample(&tripped).trip.unwrap().reason, GuardReason::Zeta);
     }
 }

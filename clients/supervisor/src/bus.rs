@@ -21,7 +21,9 @@ pub enum TakeoverError {
 impl std::fmt::Display for TakeoverError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            TakeoverError::Locked => f.write_str("the port lock is held (the daemon or another process owns the bus)"),
+            TakeoverError::Locked => {
+                f.write_str("the port lock is held (the daemon or another process owns the bus)")
+            }
             TakeoverError::Open(e) => f.write_str(e),
         }
     }
@@ -66,11 +68,22 @@ pub struct JointOutcome {
 /// between the probe and the open makes the open fail, reported as `Locked`. Runs `make_safe` on
 /// every `(name, id)` (each attempted up to `attempts` times), then clears exclusivity and closes
 /// the port (releasing the lock), so that a restarted daemon can take it.
-pub fn make_bus_safe(port: &Path, baud: u32, margin: Duration, joints: &[(String, u8)], attempts: u32) -> Result<Vec<JointOutcome>, TakeoverError> {
+pub fn make_bus_safe(
+    port: &Path,
+    baud: u32,
+    margin: Duration,
+    joints: &[(String, u8)],
+    attempts: u32,
+) -> Result<Vec<JointOutcome>, TakeoverError> {
     drop(try_lock(port)?);
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(|e| TakeoverError::Open(format!("tokio runtime: {e}")))?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| TakeoverError::Open(format!("tokio runtime: {e}")))?;
     rt.block_on(async {
-        let path = port.to_str().ok_or_else(|| TakeoverError::Open(format!("{}: not UTF-8", port.display())))?;
+        let path = port
+            .to_str()
+            .ok_or_else(|| TakeoverError::Open(format!("{}: not UTF-8", port.display())))?;
         let stream = serial::open(path, baud).map_err(|e| {
             if e.to_string().contains("lock") {
                 TakeoverError::Locked
@@ -84,7 +97,11 @@ pub fn make_bus_safe(port: &Path, baud: u32, margin: Duration, joints: &[(String
         for (name, id) in joints {
             let mut result = Err(String::from("not attempted"));
             for _ in 0..attempts.max(1) {
-                let r = tokio::time::timeout(Duration::from_secs(2), dynamixel::sequence::make_safe(&mut m, *id)).await;
+                let r = tokio::time::timeout(
+                    Duration::from_secs(2),
+                    dynamixel::sequence::make_safe(&mut m, *id),
+                )
+                .await;
                 result = match r {
                     Ok(Ok(())) => Ok(()),
                     Ok(Err(e)) => Err(e.to_string()),

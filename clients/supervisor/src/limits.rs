@@ -120,7 +120,12 @@ impl Thresholds {
         check_range("window", self.window as f64, 1.0, 1_000_000.0)?;
         check_range("overrun_count", self.overrun_count as f64, 1.0, 1_000_000.0)?;
         check_range("stop_timeout_ms", self.stop_timeout.as_secs_f64() * 1e3, 1.0, 60_000.0)?;
-        check_range("heartbeat_deadline_ms", self.heartbeat_deadline.as_secs_f64() * 1e3, 10.0, 60_000.0)?;
+        check_range(
+            "heartbeat_deadline_ms",
+            self.heartbeat_deadline.as_secs_f64() * 1e3,
+            10.0,
+            60_000.0,
+        )?;
         check_range("poll_ms", self.poll.as_secs_f64() * 1e3, 0.5, 1000.0)?;
         Ok(())
     }
@@ -130,7 +135,10 @@ impl JointLimits {
     pub fn validate(&self) -> Result<(), SettingsError> {
         let k = |s: &str| format!("joint `{}`: {s}", self.name);
         if !ipc::valid_joint_name(&self.name) {
-            return Err(SettingsError(format!("joint name `{}`: 1..=64 characters of [A-Za-z0-9_-]", self.name)));
+            return Err(SettingsError(format!(
+                "joint name `{}`: 1..=64 characters of [A-Za-z0-9_-]",
+                self.name
+            )));
         }
         check_range(&k("id"), self.id as f64, 0.0, 252.0)?;
         check_range(&k("centre_deg"), self.centre_rad.to_degrees(), -36_000.0, 36_000.0)?;
@@ -145,14 +153,20 @@ impl JointLimits {
 
 impl Settings {
     pub fn validate(&self) -> Result<(), SettingsError> {
-        ipc::Services::new(&self.prefix).map_err(|e| SettingsError(format!("`ipc-prefix`: {e}")))?;
+        ipc::Services::new(&self.prefix)
+            .map_err(|e| SettingsError(format!("`ipc-prefix`: {e}")))?;
         if self.joints.is_empty() {
-            return Err(SettingsError("no joint: give --config DAEMON.toml or --joint NAME --id N".into()));
+            return Err(SettingsError(
+                "no joint: give --config DAEMON.toml or --joint NAME --id N".into(),
+            ));
         }
         for (k, j) in self.joints.iter().enumerate() {
             j.validate()?;
             if self.joints[..k].iter().any(|o| o.name == j.name || o.id == j.id) {
-                return Err(SettingsError(format!("joint `{}` (ID {}) is configured twice", j.name, j.id)));
+                return Err(SettingsError(format!(
+                    "joint `{}` (ID {}) is configured twice",
+                    j.name, j.id
+                )));
             }
         }
         self.thresholds.validate()?;
@@ -173,7 +187,10 @@ impl Settings {
             .map(|j| {
                 let g = &j.controller.guard;
                 let st = &j.controller.startup;
-                let lock = matches!(j.controller.reference.sine_center_mode, npid::config::CentreMode::Lock);
+                let lock = matches!(
+                    j.controller.reference.sine_center_mode,
+                    npid::config::CentreMode::Lock
+                );
                 JointLimits {
                     name: j.name.clone(),
                     id: j.id,

@@ -61,7 +61,13 @@ pub struct Liveness {
 
 impl Liveness {
     pub fn new(heartbeat_deadline_s: f64, stale_s: f64) -> Self {
-        Liveness { status: Status::Unknown, last_beat_s: None, down_at_s: None, heartbeat_deadline_s, stale_s }
+        Liveness {
+            status: Status::Unknown,
+            last_beat_s: None,
+            down_at_s: None,
+            heartbeat_deadline_s,
+            stale_s,
+        }
     }
 
     /// A heartbeat notification (BEAT or DEGRADED) arrived at `now_s`.
@@ -92,7 +98,12 @@ impl Liveness {
     }
 
     /// Evaluates at `now_s`. `newest_sample_s`: when the newest state sample (any joint) arrived.
-    pub fn evaluate(&mut self, now_s: f64, node: NodeSeen, newest_sample_s: Option<f64>) -> Option<Transition> {
+    pub fn evaluate(
+        &mut self,
+        now_s: f64,
+        node: NodeSeen,
+        newest_sample_s: Option<f64>,
+    ) -> Option<Transition> {
         let after_down = |t: Option<f64>, down: Option<f64>| match (t, down) {
             (Some(t), Some(d)) => t > d,
             (Some(_), None) => true,
@@ -104,7 +115,9 @@ impl Liveness {
             Status::Alive => match node {
                 NodeSeen::Dead => self.down(DeathCause::NodeDead, now_s),
                 NodeSeen::Absent => self.down(DeathCause::NodeGone, now_s),
-                NodeSeen::Alive if !beat_fresh && !sample_fresh => self.down(DeathCause::Silent, now_s),
+                NodeSeen::Alive if !beat_fresh && !sample_fresh => {
+                    self.down(DeathCause::Silent, now_s)
+                }
                 NodeSeen::Alive => None,
             },
             Status::Unknown | Status::Dead(_) => {

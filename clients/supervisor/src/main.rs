@@ -9,12 +9,19 @@ use std::time::Duration;
 
 use clap::Parser;
 
-use supervisor::limits::{check_range, default_daemon_nodes, BusSettings, JointLimits, Settings, SettingsError, Thresholds};
+use supervisor::limits::{
+    check_range, default_daemon_nodes, BusSettings, JointLimits, Settings, SettingsError,
+    Thresholds,
+};
 use supervisor::metrics::{self, Metrics};
 use supervisor::run::{install_signal_handlers, Options, Supervisor};
 
 #[derive(Parser, Debug)]
-#[command(name = "npid-supervisor", version, about = "Independent guard, timing and liveness watch over npidd; stops a run on a breach, makes the bus safe when the daemon is dead")]
+#[command(
+    name = "npid-supervisor",
+    version,
+    about = "Independent guard, timing and liveness watch over npidd; stops a run on a breach, makes the bus safe when the daemon is dead"
+)]
 struct Cli {
     /// Service-name prefix (as npidd's --ipc-prefix); default: the config's ipc.prefix, else npid.
     #[arg(long)]
@@ -113,7 +120,11 @@ fn settings(cli: &Cli) -> Result<Settings, String> {
         }
         if !cli.ids.is_empty() {
             if cli.ids.len() != s.joints.len() {
-                return Err(format!("--id given {} times for {} joints", cli.ids.len(), s.joints.len()));
+                return Err(format!(
+                    "--id given {} times for {} joints",
+                    cli.ids.len(),
+                    s.joints.len()
+                ));
             }
             for (j, id) in s.joints.iter_mut().zip(&cli.ids) {
                 j.id = *id;
@@ -121,9 +132,14 @@ fn settings(cli: &Cli) -> Result<Settings, String> {
         }
         s
     } else {
-        let names = if cli.joints.is_empty() { vec!["wrist".to_string()] } else { cli.joints.clone() };
+        let names =
+            if cli.joints.is_empty() { vec!["wrist".to_string()] } else { cli.joints.clone() };
         if !cli.ids.is_empty() && cli.ids.len() != names.len() {
-            return Err(format!("--id given {} times for {} joints (--joint)", cli.ids.len(), names.len()));
+            return Err(format!(
+                "--id given {} times for {} joints (--joint)",
+                cli.ids.len(),
+                names.len()
+            ));
         }
         let rate = cli.rate_hz.unwrap_or(24.0);
         check_range("rate_hz", rate, 0.1, 10_000.0).map_err(|e| e.to_string())?;
@@ -149,7 +165,11 @@ fn settings(cli: &Cli) -> Result<Settings, String> {
             prefix: "npid".into(),
             joints,
             thresholds: Thresholds::defaults(rate, 5),
-            bus: cli.port.as_ref().map(|p| BusSettings { port: p.clone(), baud: cli.baud.unwrap_or(1_000_000), margin: Duration::from_millis(20) }),
+            bus: cli.port.as_ref().map(|p| BusSettings {
+                port: p.clone(),
+                baud: cli.baud.unwrap_or(1_000_000),
+                margin: Duration::from_millis(20),
+            }),
             daemon_nodes: default_daemon_nodes(),
         }
     };
@@ -254,7 +274,11 @@ fn main() -> ExitCode {
         t.heartbeat_deadline.as_millis(),
         s.bus.as_ref().map(|b| format!("{}@{}", b.port.display(), b.baud)).unwrap_or_else(|| "none".into())
     );
-    let opts = Options { no_takeover: cli.no_takeover, exit_after_takeover: cli.exit_after_takeover, publish_events: cli.publish_events };
+    let opts = Options {
+        no_takeover: cli.no_takeover,
+        exit_after_takeover: cli.exit_after_takeover,
+        publish_events: cli.publish_events,
+    };
     let mut sup = match Supervisor::new(s, opts, m) {
         Ok(s) => s,
         Err(e) => {

@@ -8,7 +8,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 /// Wake-lateness histogram bucket bounds, s.
-pub const LATENESS_BUCKETS_S: [f64; 12] = [10e-6, 25e-6, 50e-6, 100e-6, 250e-6, 500e-6, 1e-3, 2.5e-3, 5e-3, 10e-3, 25e-3, 50e-3];
+pub const LATENESS_BUCKETS_S: [f64; 12] =
+    [10e-6, 25e-6, 50e-6, 100e-6, 250e-6, 500e-6, 1e-3, 2.5e-3, 5e-3, 10e-3, 25e-3, 50e-3];
 
 #[derive(Debug, Clone, Default)]
 pub struct Histogram {
@@ -72,23 +73,57 @@ impl Metrics {
         let head = |o: &mut String, name: &str, kind: &str, help: &str| {
             let _ = writeln!(o, "# HELP {name} {help}\n# TYPE {name} {kind}");
         };
-        head(&mut o, "npid_wake_lateness_seconds", "histogram", "Wake lateness of the control cycle, from the state stream.");
+        head(
+            &mut o,
+            "npid_wake_lateness_seconds",
+            "histogram",
+            "Wake lateness of the control cycle, from the state stream.",
+        );
         for (j, m) in &self.joints {
             let mut cum = 0;
             for (i, b) in LATENESS_BUCKETS_S.iter().enumerate() {
                 cum += m.lateness.counts[i];
-                let _ = writeln!(o, "npid_wake_lateness_seconds_bucket{{joint=\"{}\",le=\"{}\"}} {cum}", esc(j), b);
+                let _ = writeln!(
+                    o,
+                    "npid_wake_lateness_seconds_bucket{{joint=\"{}\",le=\"{}\"}} {cum}",
+                    esc(j),
+                    b
+                );
             }
             cum += m.lateness.counts[LATENESS_BUCKETS_S.len()];
-            let _ = writeln!(o, "npid_wake_lateness_seconds_bucket{{joint=\"{}\",le=\"+Inf\"}} {cum}", esc(j));
-            let _ = writeln!(o, "npid_wake_lateness_seconds_sum{{joint=\"{}\"}} {}", esc(j), m.lateness.sum);
-            let _ = writeln!(o, "npid_wake_lateness_seconds_count{{joint=\"{}\"}} {}", esc(j), m.lateness.count);
+            let _ = writeln!(
+                o,
+                "npid_wake_lateness_seconds_bucket{{joint=\"{}\",le=\"+Inf\"}} {cum}",
+                esc(j)
+            );
+            let _ = writeln!(
+                o,
+                "npid_wake_lateness_seconds_sum{{joint=\"{}\"}} {}",
+                esc(j),
+                m.lateness.sum
+            );
+            let _ = writeln!(
+                o,
+                "npid_wake_lateness_seconds_count{{joint=\"{}\"}} {}",
+                esc(j),
+                m.lateness.count
+            );
         }
-        head(&mut o, "npid_overruns_total", "counter", "Skipped control periods (skipped_periods increments) seen in the state stream.");
+        head(
+            &mut o,
+            "npid_overruns_total",
+            "counter",
+            "Skipped control periods (skipped_periods increments) seen in the state stream.",
+        );
         for (j, m) in &self.joints {
             let _ = writeln!(o, "npid_overruns_total{{joint=\"{}\"}} {}", esc(j), m.overruns);
         }
-        head(&mut o, "npid_bus_errors", "gauge", "Cumulative bus errors reported by the daemon (bus_errors of the newest sample).");
+        head(
+            &mut o,
+            "npid_bus_errors",
+            "gauge",
+            "Cumulative bus errors reported by the daemon (bus_errors of the newest sample).",
+        );
         for (j, m) in &self.joints {
             let _ = writeln!(o, "npid_bus_errors{{joint=\"{}\"}} {}", esc(j), m.bus_errors);
         }
@@ -96,22 +131,42 @@ impl Metrics {
         for (j, m) in &self.joints {
             let _ = writeln!(o, "npid_state_samples_total{{joint=\"{}\"}} {}", esc(j), m.samples);
         }
-        head(&mut o, "npid_state_samples_lost_total", "counter", "State samples missed (seq gaps).");
+        head(
+            &mut o,
+            "npid_state_samples_lost_total",
+            "counter",
+            "State samples missed (seq gaps).",
+        );
         for (j, m) in &self.joints {
             let _ = writeln!(o, "npid_state_samples_lost_total{{joint=\"{}\"}} {}", esc(j), m.lost);
         }
-        head(&mut o, "npid_run_state", "gauge", "Run state of the newest sample (1 for the current state).");
+        head(
+            &mut o,
+            "npid_run_state",
+            "gauge",
+            "Run state of the newest sample (1 for the current state).",
+        );
         for (j, m) in &self.joints {
             for s in ipc::RunState::ALL {
                 let v = (m.run_state == Some(*s)) as u8;
-                let _ = writeln!(o, "npid_run_state{{joint=\"{}\",state=\"{}\"}} {v}", esc(j), s.name());
+                let _ = writeln!(
+                    o,
+                    "npid_run_state{{joint=\"{}\",state=\"{}\"}} {v}",
+                    esc(j),
+                    s.name()
+                );
             }
         }
         head(&mut o, "npid_daemon_trips_total", "counter", "Daemon guard trips seen, by reason.");
         for (r, n) in &self.daemon_trips {
             let _ = writeln!(o, "npid_daemon_trips_total{{reason=\"{}\"}} {n}", esc(r));
         }
-        head(&mut o, "npid_supervisor_trips_total", "counter", "Supervisor breaches detected, by reason.");
+        head(
+            &mut o,
+            "npid_supervisor_trips_total",
+            "counter",
+            "Supervisor breaches detected, by reason.",
+        );
         for k in crate::monitor::BreachKind::ALL {
             let n = self.breaches.get(k.name()).copied().unwrap_or(0);
             let _ = writeln!(o, "npid_supervisor_trips_total{{reason=\"{}\"}} {n}", k.name());
@@ -120,21 +175,51 @@ impl Metrics {
         for (a, n) in &self.actions {
             let _ = writeln!(o, "npid_supervisor_actions_total{{action=\"{}\"}} {n}", esc(a));
         }
-        head(&mut o, "npid_daemon_alive", "gauge", "1 while the daemon is alive (node alive, heartbeat or stream fresh).");
+        head(
+            &mut o,
+            "npid_daemon_alive",
+            "gauge",
+            "1 while the daemon is alive (node alive, heartbeat or stream fresh).",
+        );
         let _ = writeln!(o, "npid_daemon_alive {}", self.daemon_alive as u8);
         head(&mut o, "npid_daemon_deaths_total", "counter", "Dead-daemon verdicts, by cause.");
         for (c, n) in &self.daemon_deaths {
             let _ = writeln!(o, "npid_daemon_deaths_total{{cause=\"{}\"}} {n}", esc(c));
         }
-        head(&mut o, "npid_daemon_death_detection_seconds", "gauge", "Last dead verdict: time since the last sign of life.");
+        head(
+            &mut o,
+            "npid_daemon_death_detection_seconds",
+            "gauge",
+            "Last dead verdict: time since the last sign of life.",
+        );
         let _ = writeln!(o, "npid_daemon_death_detection_seconds {}", self.last_detection_s);
-        head(&mut o, "npid_heartbeats_total", "counter", "Heartbeat notifications received (BEAT and DEGRADED).");
+        head(
+            &mut o,
+            "npid_heartbeats_total",
+            "counter",
+            "Heartbeat notifications received (BEAT and DEGRADED).",
+        );
         let _ = writeln!(o, "npid_heartbeats_total {}", self.heartbeats);
-        head(&mut o, "npid_heartbeats_degraded_total", "counter", "DEGRADED heartbeat notifications.");
+        head(
+            &mut o,
+            "npid_heartbeats_degraded_total",
+            "counter",
+            "DEGRADED heartbeat notifications.",
+        );
         let _ = writeln!(o, "npid_heartbeats_degraded_total {}", self.degraded_beats);
-        head(&mut o, "npid_dead_nodes_cleaned_total", "counter", "Dead iceoryx2 nodes whose resources the supervisor removed.");
+        head(
+            &mut o,
+            "npid_dead_nodes_cleaned_total",
+            "counter",
+            "Dead iceoryx2 nodes whose resources the supervisor removed.",
+        );
         let _ = writeln!(o, "npid_dead_nodes_cleaned_total {}", self.dead_nodes_cleaned);
-        head(&mut o, "npid_timing_overruns", "gauge", "Cumulative overruns from the daemon's timing service.");
+        head(
+            &mut o,
+            "npid_timing_overruns",
+            "gauge",
+            "Cumulative overruns from the daemon's timing service.",
+        );
         let _ = writeln!(o, "npid_timing_overruns {}", self.timing_overruns);
         o
     }
@@ -142,7 +227,11 @@ impl Metrics {
 
 /// Serves `GET /metrics` on `addr` from a background thread. Non-loopback addresses are refused
 /// unless `allow_remote`.
-pub fn serve(addr: SocketAddr, allow_remote: bool, metrics: Arc<Mutex<Metrics>>) -> std::io::Result<SocketAddr> {
+pub fn serve(
+    addr: SocketAddr,
+    allow_remote: bool,
+    metrics: Arc<Mutex<Metrics>>,
+) -> std::io::Result<SocketAddr> {
     if !allow_remote && !addr.ip().is_loopback() {
         return Err(std::io::Error::new(
             std::io::ErrorKind::PermissionDenied,

@@ -54,7 +54,14 @@ impl BreachKind {
     }
     /// Envelope breaches endanger the arm at once; timing ones do through the loop.
     pub fn is_envelope(self) -> bool {
-        matches!(self, BreachKind::Position | BreachKind::Velocity | BreachKind::Current | BreachKind::Zeta | BreachKind::NotFinite)
+        matches!(
+            self,
+            BreachKind::Position
+                | BreachKind::Velocity
+                | BreachKind::Current
+                | BreachKind::Zeta
+                | BreachKind::NotFinite
+        )
     }
 }
 
@@ -73,7 +80,14 @@ pub struct Breach {
 
 impl std::fmt::Display for Breach {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}: {} (value {:.4}, limit {:.4})", self.kind.name(), self.detail, self.value, self.limit)
+        write!(
+            f,
+            "{}: {} (value {:.4}, limit {:.4})",
+            self.kind.name(),
+            self.detail,
+            self.value,
+            self.limit
+        )
     }
 }
 
@@ -189,7 +203,12 @@ impl JointMonitor {
         let mut found: Vec<(BreachKind, f64, f64, String)> = Vec::new();
 
         // Lock-mode centre: the controller latches q at the first step of the run.
-        if running && self.limits.centre_from_run_start && s.t_run_s.is_finite() && s.t_run_s <= 1.5 * th.period_s && s.q_rad.is_finite() {
+        if running
+            && self.limits.centre_from_run_start
+            && s.t_run_s.is_finite()
+            && s.t_run_s <= 1.5 * th.period_s
+            && s.q_rad.is_finite()
+        {
             if self.run_centre.map(|(r, _)| r) != Some(s.run_id) {
                 self.run_centre = Some((s.run_id, s.q_rad));
             }
@@ -197,9 +216,19 @@ impl JointMonitor {
 
         if running {
             let l = &self.limits;
-            for (name, v) in [("q_rad", s.q_rad), ("q_ref_rad", s.q_ref_rad), ("e_rad", s.e_rad), ("u_cmd", s.u_cmd)] {
+            for (name, v) in [
+                ("q_rad", s.q_rad),
+                ("q_ref_rad", s.q_ref_rad),
+                ("e_rad", s.e_rad),
+                ("u_cmd", s.u_cmd),
+            ] {
                 if !v.is_finite() {
-                    found.push((BreachKind::NotFinite, v, 0.0, format!("{name} = {v} while running")));
+                    found.push((
+                        BreachKind::NotFinite,
+                        v,
+                        0.0,
+                        format!("{name} = {v} while running"),
+                    ));
                     break;
                 }
             }
@@ -213,22 +242,47 @@ impl JointMonitor {
             if let Some(vmax) = l.velocity_abs_max_rad_s {
                 let qd = if s.qd_f_rad_s.is_finite() { s.qd_f_rad_s } else { s.qd_raw_rad_s };
                 if !qd.is_finite() {
-                    found.push((BreachKind::NotFinite, qd, vmax, "qd_f_rad_s and qd_raw_rad_s are not finite while running".into()));
+                    found.push((
+                        BreachKind::NotFinite,
+                        qd,
+                        vmax,
+                        "qd_f_rad_s and qd_raw_rad_s are not finite while running".into(),
+                    ));
                 } else if qd.abs() > vmax {
-                    found.push((BreachKind::Velocity, qd.abs(), vmax, format!("|qd| = {:.3} rad/s > velocity_abs_max_rad_s {vmax}", qd.abs())));
+                    found.push((
+                        BreachKind::Velocity,
+                        qd.abs(),
+                        vmax,
+                        format!("|qd| = {:.3} rad/s > velocity_abs_max_rad_s {vmax}", qd.abs()),
+                    ));
                 }
             }
             if let Some(imax) = l.current_abs_max_raw {
                 let i = (s.present_current_raw as f64).abs();
                 if i > imax {
-                    found.push((BreachKind::Current, i, imax, format!("|present current| = {i} raw > current_abs_max_raw {imax}")));
+                    found.push((
+                        BreachKind::Current,
+                        i,
+                        imax,
+                        format!("|present current| = {i} raw > current_abs_max_raw {imax}"),
+                    ));
                 }
             }
             if let Some(zmax) = l.zeta_abs_max {
                 if !s.zeta.is_finite() {
-                    found.push((BreachKind::NotFinite, s.zeta, zmax, format!("zeta = {} while running with a zeta guard", s.zeta)));
+                    found.push((
+                        BreachKind::NotFinite,
+                        s.zeta,
+                        zmax,
+                        format!("zeta = {} while running with a zeta guard", s.zeta),
+                    ));
                 } else if s.zeta.abs() > zmax {
-                    found.push((BreachKind::Zeta, s.zeta.abs(), zmax, format!("|zeta| = {:.3} > zeta_abs_max {zmax}", s.zeta.abs())));
+                    found.push((
+                        BreachKind::Zeta,
+                        s.zeta.abs(),
+                        zmax,
+                        format!("|zeta| = {:.3} > zeta_abs_max {zmax}", s.zeta.abs()),
+                    ));
                 }
             }
         }
@@ -246,7 +300,13 @@ impl JointMonitor {
                 BreachKind::Lateness,
                 self.late_count as f64,
                 th.lateness_count as f64,
-                format!("{} of the last {} samples woke more than {} ms late (now {:.3} ms)", self.late_count, self.late.len(), th.lateness_ms, s.wake_lateness_ns as f64 * 1e-6),
+                format!(
+                    "{} of the last {} samples woke more than {} ms late (now {:.3} ms)",
+                    self.late_count,
+                    self.late.len(),
+                    th.lateness_ms,
+                    s.wake_lateness_ns as f64 * 1e-6
+                ),
             ));
         }
         let inc = match self.last_skipped {
@@ -265,7 +325,11 @@ impl JointMonitor {
                 BreachKind::Overruns,
                 self.overrun_sum as f64,
                 th.overrun_count as f64,
-                format!("{} periods skipped in the last {} samples", self.overrun_sum, self.overrun.len()),
+                format!(
+                    "{} periods skipped in the last {} samples",
+                    self.overrun_sum,
+                    self.overrun.len()
+                ),
             ));
         }
 
@@ -275,12 +339,21 @@ impl JointMonitor {
         let now_active: Vec<BreachKind> = found.iter().map(|f| f.0).collect();
         for (kind, value, limit, detail) in found {
             if !self.active.contains(&kind) && !out.iter().any(|b: &Breach| b.kind == kind) {
-                out.push(Breach { kind, joint: self.index, value, limit, run_state: rs, run_id: s.run_id, detail });
+                out.push(Breach {
+                    kind,
+                    joint: self.index,
+                    value,
+                    limit,
+                    run_state: rs,
+                    run_id: s.run_id,
+                    detail,
+                });
             }
         }
         // Latches: envelope breaches stay latched for the run (one Stop per run); timing ones and
         // the stale stream re-arm as soon as they clear.
-        let keep_envelope: Vec<BreachKind> = self.active.iter().copied().filter(|k| k.is_envelope()).collect();
+        let keep_envelope: Vec<BreachKind> =
+            self.active.iter().copied().filter(|k| k.is_envelope()).collect();
         self.active = keep_envelope;
         for k in now_active {
             if !self.active.contains(&k) {
@@ -299,7 +372,10 @@ impl JointMonitor {
         let last = self.last_sample_s?;
         let age = now_s - last;
         let limit = th.stale_periods as f64 * th.period_s;
-        if age <= limit || self.last_run_state != Some(RunState::Running) || self.active.contains(&BreachKind::StaleStream) {
+        if age <= limit
+            || self.last_run_state != Some(RunState::Running)
+            || self.active.contains(&BreachKind::StaleStream)
+        {
             return None;
         }
         self.active.push(BreachKind::StaleStream);
@@ -310,7 +386,13 @@ impl JointMonitor {
             limit,
             run_state: self.last_run_state,
             run_id: self.last_run_id,
-            detail: format!("no new sample for {:.0} ms ({} periods of {:.1} ms) during run {}", age * 1e3, th.stale_periods, th.period_s * 1e3, self.last_run_id),
+            detail: format!(
+                "no new sample for {:.0} ms ({} periods of {:.1} ms) during run {}",
+                age * 1e3,
+                th.stale_periods,
+                th.period_s * 1e3,
+                self.last_run_id
+            ),
         })
     }
 

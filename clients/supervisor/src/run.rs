@@ -11,8 +11,9 @@ use ::ipc::iceoryx2::pending_response::PendingResponse;
 use ::ipc::iceoryx2::prelude::*;
 use ::ipc::iceoryx2::service::port_factory::PortFactory;
 use ::ipc::{
-    heartbeat_id, ControlClient, ControlKind, ControlRequest, ControlResponse, EventKind, EventSubscriber, HeartbeatService, Ipc, RunState,
-    Services, StateSubscriber, TimingSubscriber, TripReason,
+    heartbeat_id, ControlClient, ControlKind, ControlRequest, ControlResponse, EventKind,
+    EventSubscriber, HeartbeatService, Ipc, RunState, Services, StateSubscriber, TimingSubscriber,
+    TripReason,
 };
 
 use crate::bus;
@@ -88,14 +89,26 @@ pub struct Supervisor {
 }
 
 impl Supervisor {
-    pub fn new(settings: Settings, opts: Options, metrics: Arc<Mutex<Metrics>>) -> Result<Self, String> {
+    pub fn new(
+        settings: Settings,
+        opts: Options,
+        metrics: Arc<Mutex<Metrics>>,
+    ) -> Result<Self, String> {
         let services = Services::new(&settings.prefix).map_err(|e| e.to_string())?;
         let node = ::ipc::node::<Ipc>("npid-supervisor").map_err(|e| e.to_string())?;
         let own_node = format!("{:?}", node.id());
         let client = ::ipc::Client::new(&services, node);
-        let monitors = settings.joints.iter().enumerate().map(|(k, j)| JointMonitor::new(k, j.clone())).collect();
+        let monitors = settings
+            .joints
+            .iter()
+            .enumerate()
+            .map(|(k, j)| JointMonitor::new(k, j.clone()))
+            .collect();
         let th = &settings.thresholds;
-        let live = Liveness::new(th.heartbeat_deadline.as_secs_f64(), th.stale_periods as f64 * th.period_s);
+        let live = Liveness::new(
+            th.heartbeat_deadline.as_secs_f64(),
+            th.stale_periods as f64 * th.period_s,
+        );
         {
             let mut m = metrics.lock().unwrap();
             for j in &settings.joints {
@@ -108,7 +121,16 @@ impl Supervisor {
             opts,
             metrics,
             client,
-            ports: Ports { states: (0..n).map(|_| None).collect(), control: None, heartbeat_svc: None, heartbeat: None, events: None, timing: None, event_pub: None, _events_svc: None },
+            ports: Ports {
+                states: (0..n).map(|_| None).collect(),
+                control: None,
+                heartbeat_svc: None,
+                heartbeat: None,
+                events: None,
+                timing: None,
+                event_pub: None,
+                _events_svc: None,
+            },
             monitors,
             live,
             t0: Instant::now(),
@@ -129,7 +151,11 @@ impl Supervisor {
 
     fn all_open(&self) -> bool {
         let p = &self.ports;
-        p.states.iter().all(Option::is_some) && p.control.is_some() && p.heartbeat.is_some() && p.events.is_some() && p.timing.is_some()
+        p.states.iter().all(Option::is_some)
+            && p.control.is_some()
+            && p.heartbeat.is_some()
+            && p.events.is_some()
+            && p.timing.is_some()
     }
 
     /// Opens what is still missing (clients use Mode::Open: they fail while no daemon created
@@ -186,12 +212,24 @@ impl Supervisor {
         let _ = svc.nodes(|state| {
             match &state {
                 NodeState::Alive(v) => {
-                    if is_daemon(&|| (format!("{:?}", v.id()), v.details().as_ref().map(|d| d.name().as_str().to_owned()))) {
+                    if is_daemon(&|| {
+                        (
+                            format!("{:?}", v.id()),
+                            v.details().as_ref().map(|d| d.name().as_str().to_owned()),
+                        )
+                    }) {
                         seen = NodeSeen::Alive;
                     }
                 }
                 NodeState::Dead(v) => {
-                    if seen != NodeSeen::Alive && is_daemon(&|| (format!("{:?}", v.id()), v.details().as_ref().map(|d| d.name().as_str().to_owned()))) {
+                    if seen != NodeSeen::Alive
+                        && is_daemon(&|| {
+                            (
+                                format!("{:?}", v.id()),
+                                v.details().as_ref().map(|d| d.name().as_str().to_owned()),
+                            )
+                        })
+                    {
                         seen = NodeSeen::Dead;
                     }
                 }
@@ -203,13 +241,21 @@ impl Supervisor {
     }
 
     fn newest_sample(&self) -> Option<f64> {
-        self.monitors.iter().filter_map(|m| m.last_sample_s()).fold(None, |a: Option<f64>, t| Some(a.map_or(t, |a| a.max(t))))
+        self.monitors
+            .iter()
+            .filter_map(|m| m.last_sample_s())
+            .fold(None, |a: Option<f64>, t| Some(a.map_or(t, |a| a.max(t))))
     }
 
     /// Runs until SIGTERM/SIGINT (or after the take-over with `exit_after_takeover`).
     pub fn run(&mut self) -> i32 {
         let joints: Vec<&str> = self.settings.joints.iter().map(|j| j.name.as_str()).collect();
-        report(format_args!("ready prefix={} joints={} pid={}", self.settings.prefix, joints.join(","), std::process::id()));
+        report(format_args!(
+            "ready prefix={} joints={} pid={}",
+            self.settings.prefix,
+            joints.join(","),
+            std::process::id()
+        ));
         let poll = self.settings.thresholds.poll;
         while !STOP.load(Ordering::Relaxed) {
             self.tick();
@@ -266,11 +312,17 @@ impl Supervisor {
                 jm.bus_errors = s.bus_errors as u64;
                 jm.run_state = s.run_state().ok();
                 jm.trip_reason = s.trip_reason().ok();
-                if jm.run_state == Some(RunState::Tripped) && prev_state.is_some() && prev_state != Some(RunState::Tripped) {
+                if jm.run_state == Some(RunState::Tripped)
+                    && prev_state.is_some()
+                    && prev_state != Some(RunState::Tripped)
+                {
                     let r = s.trip_reason().map(TripReason::name).unwrap_or("unknown");
                     Metrics::count(&mut m.daemon_trips, r);
                     drop(m);
-                    report(format_args!("daemon_trip joint={} reason={} run_id={}", mon.limits.name, r, s.run_id));
+                    report(format_args!(
+                        "daemon_trip joint={} reason={} run_id={}",
+                        mon.limits.name, r, s.run_id
+                    ));
                 }
             }
         }
@@ -287,7 +339,13 @@ impl Supervisor {
                 if e.seq == 0 {
                     continue; // ours (or another supervisor's)
                 }
-                if matches!(e.kind(), Ok(EventKind::GuardTrip | EventKind::BusFault | EventKind::RunEnded | EventKind::ClientCommand)) {
+                if matches!(
+                    e.kind(),
+                    Ok(EventKind::GuardTrip
+                        | EventKind::BusFault
+                        | EventKind::RunEnded
+                        | EventKind::ClientCommand)
+                ) {
                     report(format_args!(
                         "event kind={} reason={} joint={} value={} detail={:?}",
                         e.kind().map(|k| k.name()).unwrap_or("?"),
@@ -333,7 +391,8 @@ impl Supervisor {
         if let Ok(r) = ::ipc::cleanup_dead_nodes(self.client.node.config()) {
             if !r.cleaned.is_empty() {
                 self.metrics.lock().unwrap().dead_nodes_cleaned += r.cleaned.len() as u64;
-                let names: Vec<String> = r.cleaned.iter().map(|(n, p)| format!("{n}:{p}")).collect();
+                let names: Vec<String> =
+                    r.cleaned.iter().map(|(n, p)| format!("{n}:{p}")).collect();
                 report(format_args!("cleanup dead_nodes={}", names.join(",")));
             }
         }
@@ -347,7 +406,10 @@ impl Supervisor {
         let joint = self.settings.joints[b.joint].name.clone();
         Metrics::count(&mut self.metrics.lock().unwrap().breaches, b.kind.name());
         let running = b.run_state == Some(RunState::Running);
-        let act = running && self.live.status == Status::Alive && self.stopped_run != Some(b.run_id) && self.pending.is_none();
+        let act = running
+            && self.live.status == Status::Alive
+            && self.stopped_run != Some(b.run_id)
+            && self.pending.is_none();
         report(format_args!(
             "breach joint={joint} kind={} value={:.4} limit={:.4} run_id={} run_state={} action={} detail={:?}",
             b.kind.name(),
@@ -372,7 +434,10 @@ impl Supervisor {
                 e.seq = 0;
                 e.reason = TripReason::Supervisor as u8;
                 e.value = b.value;
-                ::ipc::write_text(&mut e.detail, &format!("supervisor {}: {}", b.kind.name(), b.detail));
+                ::ipc::write_text(
+                    &mut e.detail,
+                    &format!("supervisor {}: {}", b.kind.name(), b.detail),
+                );
                 let _ = p.send_copy(e);
             }
         }
@@ -444,7 +509,10 @@ impl Supervisor {
                 report(format_args!("daemon alive"));
             }
             Some(Transition::Down(cause)) => {
-                let last_life = [self.live.last_beat_s(), self.newest_sample()].into_iter().flatten().fold(f64::NAN, f64::max);
+                let last_life = [self.live.last_beat_s(), self.newest_sample()]
+                    .into_iter()
+                    .flatten()
+                    .fold(f64::NAN, f64::max);
                 let silent = if last_life.is_finite() { now - last_life } else { f64::NAN };
                 {
                     let mut m = self.metrics.lock().unwrap();
@@ -452,12 +520,19 @@ impl Supervisor {
                     Metrics::count(&mut m.daemon_deaths, cause.name());
                     m.last_detection_s = if silent.is_finite() { silent } else { 0.0 };
                 }
-                report(format_args!("daemon dead cause={} silent_ms={:.1}", cause.name(), silent * 1e3));
+                report(format_args!(
+                    "daemon dead cause={} silent_ms={:.1}",
+                    cause.name(),
+                    silent * 1e3
+                ));
                 self.cleanup(now);
                 if self.settings.bus.is_some() && !self.opts.no_takeover {
                     self.takeover_due = Some((0, now));
                 } else {
-                    report(format_args!("takeover skipped reason={}", if self.opts.no_takeover { "--no-takeover" } else { "no bus configured" }));
+                    report(format_args!(
+                        "takeover skipped reason={}",
+                        if self.opts.no_takeover { "--no-takeover" } else { "no bus configured" }
+                    ));
                     if self.opts.exit_after_takeover {
                         self.exit_code = Some(4);
                     }
@@ -468,7 +543,8 @@ impl Supervisor {
 
     fn takeover(&mut self, attempt: u32, now: f64) {
         let Some(b) = self.settings.bus.clone() else { return };
-        let joints: Vec<(String, u8)> = self.settings.joints.iter().map(|j| (j.name.clone(), j.id)).collect();
+        let joints: Vec<(String, u8)> =
+            self.settings.joints.iter().map(|j| (j.name.clone(), j.id)).collect();
         let t = Instant::now();
         match bus::make_bus_safe(&b.port, b.baud, b.margin, &joints, 3) {
             Ok(outcomes) => {
@@ -485,7 +561,12 @@ impl Supervisor {
                     ));
                 }
                 self.action(if all_ok { "takeover_ok" } else { "takeover_failed" });
-                report(format_args!("takeover port={} result={} took_ms={:.1}", b.port.display(), if all_ok { "ok" } else { "failed" }, t.elapsed().as_secs_f64() * 1e3));
+                report(format_args!(
+                    "takeover port={} result={} took_ms={:.1}",
+                    b.port.display(),
+                    if all_ok { "ok" } else { "failed" },
+                    t.elapsed().as_secs_f64() * 1e3
+                ));
                 self.takeover_due = None;
                 if self.opts.exit_after_takeover {
                     self.exit_code = Some(if all_ok { 0 } else { 3 });
@@ -494,7 +575,13 @@ impl Supervisor {
             Err(e) => {
                 let locked = matches!(e, bus::TakeoverError::Locked);
                 self.action(if locked { "takeover_port_locked" } else { "takeover_open_failed" });
-                report(format_args!("takeover port={} result={} attempt={} error={:?}", b.port.display(), if locked { "locked" } else { "open_failed" }, attempt + 1, e.to_string()));
+                report(format_args!(
+                    "takeover port={} result={} attempt={} error={:?}",
+                    b.port.display(),
+                    if locked { "locked" } else { "open_failed" },
+                    attempt + 1,
+                    e.to_string()
+                ));
                 // The lock of a dying process is released at its exit; retry for a few seconds.
                 if attempt + 1 < 10 {
                     self.takeover_due = Some((attempt + 1, now + 0.5));

@@ -107,12 +107,42 @@ fn position_uses_slack_when_the_run_start_was_not_seen() {
 
 #[test]
 fn velocity_current_zeta_and_not_finite() {
-    assert_eq!(first_breach(|k, s| if k == 50 { s.qd_f_rad_s = -7.0 }), vec![BreachKind::Velocity]);
-    assert_eq!(first_breach(|k, s| if k == 50 { s.present_current_raw = -601 }), vec![BreachKind::Current]);
-    assert_eq!(first_breach(|k, s| if k == 50 { s.zeta = 51.0 }), vec![BreachKind::Zeta]);
-    assert_eq!(first_breach(|k, s| if k == 50 { s.q_rad = f64::NAN }), vec![BreachKind::NotFinite]);
-    assert_eq!(first_breach(|k, s| if k == 50 { s.u_cmd = f64::INFINITY }), vec![BreachKind::NotFinite]);
-    assert_eq!(first_breach(|k, s| if k == 50 { s.zeta = f64::NAN }), vec![BreachKind::NotFinite]);
+    assert_eq!(
+        first_breach(|k, s| if k == 50 {
+            s.qd_f_rad_s = -7.0
+        }),
+        vec![BreachKind::Velocity]
+    );
+    assert_eq!(
+        first_breach(|k, s| if k == 50 {
+            s.present_current_raw = -601
+        }),
+        vec![BreachKind::Current]
+    );
+    assert_eq!(
+        first_breach(|k, s| if k == 50 {
+            s.zeta = 51.0
+        }),
+        vec![BreachKind::Zeta]
+    );
+    assert_eq!(
+        first_breach(|k, s| if k == 50 {
+            s.q_rad = f64::NAN
+        }),
+        vec![BreachKind::NotFinite]
+    );
+    assert_eq!(
+        first_breach(|k, s| if k == 50 {
+            s.u_cmd = f64::INFINITY
+        }),
+        vec![BreachKind::NotFinite]
+    );
+    assert_eq!(
+        first_breach(|k, s| if k == 50 {
+            s.zeta = f64::NAN
+        }),
+        vec![BreachKind::NotFinite]
+    );
 }
 
 #[test]
@@ -130,13 +160,25 @@ fn lateness_n_samples_over_x_ms_in_the_window() {
     let th = th(); // 100 Hz: late above 5 ms, 5 in a 100-sample window
     assert_eq!(th.lateness_count, 5);
     // 4 late samples: nothing.
-    let got = first_breach(|k, s| if k % 30 == 0 && k < 120 { s.wake_lateness_ns = 6_000_000 });
+    let got = first_breach(|k, s| {
+        if k % 30 == 0 && k < 120 {
+            s.wake_lateness_ns = 6_000_000
+        }
+    });
     assert!(got.is_empty(), "{got:?}");
     // 5 late samples within the window.
-    let got = first_breach(|k, s| if (100..105).contains(&k) { s.wake_lateness_ns = 6_000_000 });
+    let got = first_breach(|k, s| {
+        if (100..105).contains(&k) {
+            s.wake_lateness_ns = 6_000_000
+        }
+    });
     assert_eq!(got, vec![BreachKind::Lateness]);
     // Spread wider than the window: nothing.
-    let got = first_breach(|k, s| if k % 60 == 0 { s.wake_lateness_ns = 6_000_000 });
+    let got = first_breach(|k, s| {
+        if k % 60 == 0 {
+            s.wake_lateness_ns = 6_000_000
+        }
+    });
     assert!(got.is_empty(), "{got:?}");
 }
 
@@ -145,7 +187,15 @@ fn overruns_skipped_periods_increments() {
     // 4 skipped periods: nothing; a 5th within the window: breach.
     let got = first_breach(|k, s| s.skipped_periods = if k >= 100 { 4 } else { 0 });
     assert!(got.is_empty(), "{got:?}");
-    let got = first_breach(|k, s| s.skipped_periods = if k >= 150 { 5 } else if k >= 100 { 4 } else { 0 });
+    let got = first_breach(|k, s| {
+        s.skipped_periods = if k >= 150 {
+            5
+        } else if k >= 100 {
+            4
+        } else {
+            0
+        }
+    });
     assert_eq!(got, vec![BreachKind::Overruns]);
     // A counter that was already high when we attached is not an increment.
     let got = first_breach(|_, s| s.skipped_periods = 1000);
@@ -171,7 +221,11 @@ fn stale_stream_during_a_run() {
 #[test]
 fn seq_gaps_and_restarts_are_counted() {
     let mut m = JointMonitor::new(0, limits());
-    feed(&mut m, 100, |k, s| if k >= 50 { s.seq += 7 });
+    feed(&mut m, 100, |k, s| {
+        if k >= 50 {
+            s.seq += 7
+        }
+    });
     assert_eq!(m.stats.lost, 7);
     let mut s = nominal(0);
     s.seq = 1;
@@ -189,7 +243,10 @@ fn liveness_node_dead_gone_silent_and_restart() {
     // Stream stale but heartbeat fresh: alive (the stale run is a breach, not a death).
     assert_eq!(l.evaluate(0.3, NodeSeen::Alive, Some(0.19)), None);
     // SIGKILL: the node is dead at once.
-    assert_eq!(l.evaluate(0.31, NodeSeen::Dead, Some(0.30)), Some(Transition::Down(DeathCause::NodeDead)));
+    assert_eq!(
+        l.evaluate(0.31, NodeSeen::Dead, Some(0.30)),
+        Some(Transition::Down(DeathCause::NodeDead))
+    );
     assert_eq!(l.evaluate(0.32, NodeSeen::Absent, None), None, "reported once");
     // A restarted daemon: node alive and a beat after the death.
     assert_eq!(l.evaluate(1.0, NodeSeen::Alive, Some(0.30)), None, "old evidence does not count");
@@ -197,15 +254,24 @@ fn liveness_node_dead_gone_silent_and_restart() {
     assert_eq!(l.evaluate(1.1, NodeSeen::Alive, Some(0.30)), Some(Transition::Up));
     // Hung: node alive, no beat past the deadline and no sample.
     assert_eq!(l.evaluate(1.5, NodeSeen::Alive, Some(1.4)), None);
-    assert_eq!(l.evaluate(1.7, NodeSeen::Alive, Some(1.4)), Some(Transition::Down(DeathCause::Silent)));
+    assert_eq!(
+        l.evaluate(1.7, NodeSeen::Alive, Some(1.4)),
+        Some(Transition::Down(DeathCause::Silent))
+    );
     // Orderly exit after a restart.
     l.beat(2.0);
     assert_eq!(l.evaluate(2.0, NodeSeen::Alive, None), Some(Transition::Up));
-    assert_eq!(l.evaluate(2.1, NodeSeen::Absent, None), Some(Transition::Down(DeathCause::NodeGone)));
+    assert_eq!(
+        l.evaluate(2.1, NodeSeen::Absent, None),
+        Some(Transition::Down(DeathCause::NodeGone))
+    );
     // An unanswered Stop.
     l.beat(3.0);
     l.evaluate(3.0, NodeSeen::Alive, None);
-    assert_eq!(l.declare_dead(DeathCause::StopUnanswered, 3.5), Some(Transition::Down(DeathCause::StopUnanswered)));
+    assert_eq!(
+        l.declare_dead(DeathCause::StopUnanswered, 3.5),
+        Some(Transition::Down(DeathCause::StopUnanswered))
+    );
 }
 
 #[test]
@@ -226,7 +292,8 @@ fn settings_are_range_checked_naming_the_key() {
 
 #[test]
 fn the_shipped_sim_config_gives_the_daemon_guards() {
-    let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/npidd-sim.toml"));
+    let path =
+        std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/npidd-sim.toml"));
     let c = npidd::config::DaemonConfig::load(path).unwrap();
     let s = supervisor::limits::Settings::from_daemon_config(&c);
     s.validate().unwrap();

@@ -6,8 +6,8 @@ use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use system_tests::Piped;
 use std::time::{Duration, Instant};
+use system_tests::Piped;
 
 use dynamixel::control_table::addr;
 use dynamixel::master::serial;
@@ -30,16 +30,28 @@ fn prefix(name: &str) -> String {
 }
 
 fn fake(prefix: &str, extra: &[&str]) -> Piped {
-    let mut p = Piped::spawn(Command::new(tool("examples/fake_daemon")).args(["--prefix", prefix, "--rate", "100"]).args(extra));
+    let mut p = Piped::spawn(
+        Command::new(tool("examples/fake_daemon"))
+            .args(["--prefix", prefix, "--rate", "100"])
+            .args(extra),
+    );
     p.expect("ready", Duration::from_secs(20));
     p
 }
 
 fn supervisor(prefix: &str, extra: &[&str]) -> Piped {
     let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/npidd-sim.toml");
-    let mut p = Piped::spawn(Command::new(env!("CARGO_BIN_EXE_npid-supervisor")).args(["--config", cfg, "--ipc-prefix", prefix, "--rate-hz", "100"])
-        // A shared 2-core machine: the fake daemon's 100 Hz jitters by tens of ms under load.
-        .args(if extra.contains(&"--stale-periods") { &[][..] } else { &["--stale-periods", "20"][..] }).args(extra));
+    let mut p = Piped::spawn(
+        Command::new(env!("CARGO_BIN_EXE_npid-supervisor"))
+            .args(["--config", cfg, "--ipc-prefix", prefix, "--rate-hz", "100"])
+            // A shared 2-core machine: the fake daemon's 100 Hz jitters by tens of ms under load.
+            .args(if extra.contains(&"--stale-periods") {
+                &[][..]
+            } else {
+                &["--stale-periods", "20"][..]
+            })
+            .args(extra),
+    );
     p.expect("ready", Duration::from_secs(20));
     p.expect("daemon alive", Duration::from_secs(20));
     p
@@ -60,12 +72,20 @@ fn kill_9_of_the_daemon_is_reported_and_the_bus_is_made_safe() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let link = dir.join("ttyDXL");
-    let mut sim = Piped::spawn(Command::new(tool("dxl-sim")).arg("--link").arg(&link).args(["--id", "6", "--model", "XM430-W350", "--baud", "1000000"]));
+    let mut sim = Piped::spawn(Command::new(tool("dxl-sim")).arg("--link").arg(&link).args([
+        "--id",
+        "6",
+        "--model",
+        "XM430-W350",
+        "--baud",
+        "1000000",
+    ]));
     sim.expect("link=", Duration::from_secs(20));
 
     // Torque on with a nonzero goal current, through our master, then close the port.
     tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap().block_on(async {
-        let mut m = Master::new(serial::open(link.to_str().unwrap(), 1_000_000).unwrap(), 1_000_000);
+        let mut m =
+            Master::new(serial::open(link.to_str().unwrap(), 1_000_000).unwrap(), 1_000_000);
         m.set_margin(Duration::from_millis(100));
         m.write_u8(6, addr::TORQUE_ENABLE, 0).await.unwrap();
         m.write_u8(6, addr::OPERATING_MODE, 0).await.unwrap();
@@ -150,7 +170,10 @@ fn metrics_serve_parseable_prometheus_text() {
         text = get();
     }
     let (head, body) = text.split_once("\r\n\r\n").unwrap();
-    assert!(head.starts_with("HTTP/1.1 200") && head.contains("text/plain; version=0.0.4"), "{head}");
+    assert!(
+        head.starts_with("HTTP/1.1 200") && head.contains("text/plain; version=0.0.4"),
+        "{head}"
+    );
     let mut names = std::collections::BTreeSet::new();
     for l in body.lines() {
         if l.starts_with('#') {

@@ -15,13 +15,18 @@ fn encode(c: &mut Criterion) {
     g.bench_function("write_goal_current", |b| {
         b.iter(|| {
             out.clear();
-            Instruction::Write(Write { address: addr::GOAL_CURRENT, data: black_box(&[0xD8, 0xFF]) }).encode(6, &mut out)
+            Instruction::Write(Write {
+                address: addr::GOAL_CURRENT,
+                data: black_box(&[0xD8, 0xFF]),
+            })
+            .encode(6, &mut out)
         })
     });
     g.bench_function("sync_read_present_block", |b| {
         b.iter(|| {
             out.clear();
-            Instruction::SyncRead(SyncRead { address: 126, length: 10, ids: black_box(&[6]) }).encode(0xFE, &mut out)
+            Instruction::SyncRead(SyncRead { address: 126, length: 10, ids: black_box(&[6]) })
+                .encode(0xFE, &mut out)
         })
     });
     g.bench_function("status_present_block", |b| {
@@ -45,14 +50,23 @@ fn decode(c: &mut Criterion) {
     let mut g = c.benchmark_group("decode");
     g.throughput(Throughput::Elements(1));
     let mut status = Vec::new();
-    encode_status(6, ErrorByte::OK, &[0x05, 0x00, 0xFD, 0xFF, 0xFF, 0xFF, 0x39, 0x06, 0x00, 0x00], &mut status);
+    encode_status(
+        6,
+        ErrorByte::OK,
+        &[0x05, 0x00, 0xFD, 0xFF, 0xFF, 0xFF, 0x39, 0x06, 0x00, 0x00],
+        &mut status,
+    );
     let mut read = Vec::new();
     Instruction::Read(Read { address: 126, length: 10 }).encode(6, &mut read);
     let mut heavy = Vec::new();
     let data: Vec<u8> = (0..64).map(|i| if i % 3 == 2 { 0xFD } else { 0xFF }).collect();
     encode_status(6, ErrorByte::OK, &data, &mut heavy);
     let mut d = Decoder::default();
-    for (name, bytes) in [("status_present_block", &status), ("read_instruction", &read), ("status_64_bytes_all_ff_fd", &heavy)] {
+    for (name, bytes) in [
+        ("status_present_block", &status),
+        ("read_instruction", &read),
+        ("status_64_bytes_all_ff_fd", &heavy),
+    ] {
         g.bench_function(name, |b| {
             b.iter(|| {
                 d.push(black_box(bytes));

@@ -238,7 +238,9 @@ impl Model {
     }
     /// Parses "XM430-W350" (case-insensitive, '-' or '_' optional).
     pub fn from_name(name: &str) -> Option<Model> {
-        let norm = |s: &str| s.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>().to_ascii_uppercase();
+        let norm = |s: &str| {
+            s.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>().to_ascii_uppercase()
+        };
         let n = norm(name);
         MODELS.iter().find(|s| norm(s.name) == n).map(|s| s.model)
     }
@@ -267,7 +269,15 @@ const OPERATING_MODES: &[i64] = &[0, 1, 3, 4, 5, 16];
 
 macro_rules! item {
     ($name:literal, $addr:expr, $size:literal, $acc:ident, $signed:literal, $default:expr, $range:expr) => {
-        Item { name: $name, address: $addr, size: $size, access: Access::$acc, signed: $signed, default: $default, range: $range }
+        Item {
+            name: $name,
+            address: $addr,
+            size: $size,
+            access: Access::$acc,
+            signed: $signed,
+            default: $default,
+            range: $range,
+        }
     };
 }
 
@@ -316,7 +326,15 @@ const X430_ITEMS: &[Item] = {
         item!("Goal Velocity", GOAL_VELOCITY, 4, RW, true, 0, SymmetricBy(VELOCITY_LIMIT)),
         item!("Profile Acceleration", PROFILE_ACCELERATION, 4, RW, false, 0, Span(0, 32767)),
         item!("Profile Velocity", PROFILE_VELOCITY, 4, RW, false, 0, Span(0, 32767)),
-        item!("Goal Position", GOAL_POSITION, 4, RW, true, 0, Between(MIN_POSITION_LIMIT, MAX_POSITION_LIMIT)),
+        item!(
+            "Goal Position",
+            GOAL_POSITION,
+            4,
+            RW,
+            true,
+            0,
+            Between(MIN_POSITION_LIMIT, MAX_POSITION_LIMIT)
+        ),
         item!("Realtime Tick", REALTIME_TICK, 2, R, false, 0, Any),
         item!("Moving", MOVING, 1, R, false, 0, Any),
         item!("Moving Status", MOVING_STATUS, 1, R, false, 0, Any),
@@ -388,11 +406,20 @@ fn indirect_items() -> impl Iterator<Item = Item> {
                     default: (data_base + k) as i64,
                     range: Range::Span(64, 661),
                 },
-                Item { name: "Indirect Data", address: data_base + k, size: 1, access: Access::RW, signed: false, default: 0, range: Range::Any },
+                Item {
+                    name: "Indirect Data",
+                    address: data_base + k,
+                    size: 1,
+                    access: Access::RW,
+                    signed: false,
+                    default: 0,
+                    range: Range::Any,
+                },
             ]
         })
     };
-    block(addr::INDIRECT_ADDRESS_1, addr::INDIRECT_DATA_1).chain(block(addr::INDIRECT_ADDRESS_29, addr::INDIRECT_DATA_29))
+    block(addr::INDIRECT_ADDRESS_1, addr::INDIRECT_DATA_1)
+        .chain(block(addr::INDIRECT_ADDRESS_29, addr::INDIRECT_DATA_29))
 }
 
 /// Baud Rate (8) codes of the X430 family.

@@ -38,7 +38,13 @@ impl Default for Decoder {
 impl Decoder {
     pub fn new(max_len: u16) -> Decoder {
         let cap = wire_capacity(max_len);
-        Decoder { buf: Vec::with_capacity(2 * cap), head: 0, params: Vec::with_capacity(cap), max_len, skipped: 0 }
+        Decoder {
+            buf: Vec::with_capacity(2 * cap),
+            head: 0,
+            params: Vec::with_capacity(cap),
+            max_len,
+            skipped: 0,
+        }
     }
 
     /// Number of garbage bytes skipped while looking for headers, since construction.
@@ -129,7 +135,12 @@ impl Decoder {
         // INST + CRC at least; a status additionally has its Error byte, checked below.
         if !(3..=self.max_len).contains(&len) {
             self.head += 1;
-            return Some(Err(DecodeError::BadLength { id, length: len, min: 3, max: self.max_len }));
+            return Some(Err(DecodeError::BadLength {
+                id,
+                length: len,
+                min: 3,
+                max: self.max_len,
+            }));
         }
         let total = PREFIX_LEN + len as usize;
         if data.len() < total {
@@ -151,7 +162,12 @@ impl Decoder {
         }
         if inst == STATUS && len < 4 {
             self.head += total;
-            return Some(Err(DecodeError::BadLength { id, length: len, min: 4, max: self.max_len }));
+            return Some(Err(DecodeError::BadLength {
+                id,
+                length: len,
+                min: 4,
+                max: self.max_len,
+            }));
         }
         self.params.clear();
         if inst == STATUS && id == BROADCAST_ID {
@@ -177,7 +193,11 @@ impl Decoder {
 
 /// The stuffing window starts at the instruction byte; since no instruction byte is FF or FD it
 /// cannot start a pattern, so unstuffing the parameters alone is equivalent.
-fn stuff_aware_unstuff(inst: u8, body: &[u8], out: &mut Vec<u8>) -> Result<usize, bytestuff::InvalidStuffing> {
+fn stuff_aware_unstuff(
+    inst: u8,
+    body: &[u8],
+    out: &mut Vec<u8>,
+) -> Result<usize, bytestuff::InvalidStuffing> {
     debug_assert!(inst < 0xFD);
     bytestuff::unstuff(body, out).map_err(|e| bytestuff::InvalidStuffing { offset: e.offset + 1 })
 }
@@ -192,7 +212,10 @@ fn find_header(data: &[u8]) -> Option<usize> {
 
 /// Length of the longest suffix of `data` that is a proper prefix of the header.
 fn partial_header_suffix(data: &[u8]) -> usize {
-    (1..HEADER.len()).rev().find(|&k| data.len() >= k && data[data.len() - k..] == HEADER[..k]).unwrap_or(0)
+    (1..HEADER.len())
+        .rev()
+        .find(|&k| data.len() >= k && data[data.len() - k..] == HEADER[..k])
+        .unwrap_or(0)
 }
 
 #[cfg(test)]
@@ -248,7 +271,10 @@ mod tests {
         let mut v = Vec::new();
         encode_instruction(1, 0x77, &[], &mut v);
         d.push(&v);
-        assert!(matches!(d.next_frame(), Some(Err(DecodeError::BadInstruction { instruction: 0x77, .. }))));
+        assert!(matches!(
+            d.next_frame(),
+            Some(Err(DecodeError::BadInstruction { instruction: 0x77, .. }))
+        ));
     }
 
     #[test]

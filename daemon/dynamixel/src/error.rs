@@ -99,7 +99,9 @@ impl ErrorByte {
 /// What was wrong with a byte run on the wire. The decoder skips the offending bytes and goes on.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum DecodeError {
-    #[error("packet from ID {id}: CRC mismatch (received {received:#06x}, computed {computed:#06x})")]
+    #[error(
+        "packet from ID {id}: CRC mismatch (received {received:#06x}, computed {computed:#06x})"
+    )]
     BadCrc { id: u8, received: u16, computed: u16 },
     #[error("packet from ID {id}: LEN {length} outside {min}..={max}")]
     BadLength { id: u8, length: u16, min: u16, max: u16 },

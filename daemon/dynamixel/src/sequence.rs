@@ -53,18 +53,34 @@ pub struct Identity {
 }
 
 /// Pings `id`, reads its model and refuses one that is not `expected`.
-pub async fn identify<T: AsyncRead + AsyncWrite + Unpin>(m: &mut Master<T>, id: u8, expected: Option<Model>) -> Result<Identity> {
+pub async fn identify<T: AsyncRead + AsyncWrite + Unpin>(
+    m: &mut Master<T>,
+    id: u8,
+    expected: Option<Model>,
+) -> Result<Identity> {
     let ping = m.ping(id).await?;
     let model = Model::from_model_number(ping.data.model_number).ok_or_else(|| {
-        Error::InvalidRequest(format!("ID {id} reports model number {}, which this stack does not know", ping.data.model_number))
+        Error::InvalidRequest(format!(
+            "ID {id} reports model number {}, which this stack does not know",
+            ping.data.model_number
+        ))
     })?;
     if let Some(e) = expected {
         if e != model {
-            return Err(Error::InvalidRequest(format!("ID {id} is a {model} (model number {}), the configuration says {e}", ping.data.model_number)));
+            return Err(Error::InvalidRequest(format!(
+                "ID {id} is a {model} (model number {}), the configuration says {e}",
+                ping.data.model_number
+            )));
         }
     }
     let hw = m.read_u8(id, addr::HARDWARE_ERROR_STATUS).await?;
-    Ok(Identity { model, model_number: ping.data.model_number, firmware_version: ping.data.firmware_version, alert: ping.alert || hw.alert, hardware_error_status: hw.data })
+    Ok(Identity {
+        model,
+        model_number: ping.data.model_number,
+        firmware_version: ping.data.firmware_version,
+        alert: ping.alert || hw.alert,
+        hardware_error_status: hw.data,
+    })
 }
 
 /// Current-mode setup values.
@@ -79,7 +95,11 @@ pub struct CurrentMode {
 /// Torque off, Return Delay Time, Operating Mode 0, Goal Current 0 (the mode write reset it to
 /// Current Limit), Bus Watchdog armed, torque on. The watchdog is cleared first: after a crash
 /// an expired watchdog refuses goal writes.
-pub async fn enter_current_mode<T: AsyncRead + AsyncWrite + Unpin>(m: &mut Master<T>, id: u8, c: CurrentMode) -> Result<()> {
+pub async fn enter_current_mode<T: AsyncRead + AsyncWrite + Unpin>(
+    m: &mut Master<T>,
+    id: u8,
+    c: CurrentMode,
+) -> Result<()> {
     m.write_u8(id, addr::BUS_WATCHDOG, 0).await?;
     m.write_u8(id, addr::TORQUE_ENABLE, 0).await?;
     m.write_u8(id, addr::RETURN_DELAY_TIME, c.return_delay).await?;
@@ -118,7 +138,12 @@ pub struct PrecentreResult {
 
 /// Moves the joint to `p.target_rad` in position mode and waits until it holds there. Leaves the
 /// torque off and the mode at Position; [`enter_current_mode`] follows.
-pub async fn precentre<T: AsyncRead + AsyncWrite + Unpin, P: Pause>(m: &mut Master<T>, id: u8, p: &Precentre, pause: &mut P) -> Result<PrecentreResult> {
+pub async fn precentre<T: AsyncRead + AsyncWrite + Unpin, P: Pause>(
+    m: &mut Master<T>,
+    id: u8,
+    p: &Precentre,
+    pause: &mut P,
+) -> Result<PrecentreResult> {
     m.write_u8(id, addr::BUS_WATCHDOG, 0).await?;
     m.write_u8(id, addr::TORQUE_ENABLE, 0).await?;
     m.write_u8(id, addr::OPERATING_MODE, operating_mode::POSITION).await?;
@@ -184,6 +209,7 @@ pub async fn make_safe<T: AsyncRead + AsyncWrite + Unpin>(m: &mut Master<T>, id:
         Err(Error::Device { number: crate::ErrorNumber::DataRangeError, .. }) => Ok(()),
         other => other,
     };
-    let c = if b.is_ok() { m.write_u8(id, addr::BUS_WATCHDOG, 0).await.map(|_| ()) } else { Ok(()) };
+    let c =
+        if b.is_ok() { m.write_u8(id, addr::BUS_WATCHDOG, 0).await.map(|_| ()) } else { Ok(()) };
     a.and(b).and(c)
 }

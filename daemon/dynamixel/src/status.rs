@@ -25,7 +25,8 @@ impl FastReply {
     /// Appends the combined reply for `parts` (in request order) to `out`; returns its length.
     pub fn encode(parts: &[FastPart<'_>], out: &mut Vec<u8>) -> usize {
         let start = out.len();
-        let body: usize = parts.iter().map(|p| 2 + p.data.len()).sum::<usize>() + 2 * parts.len().saturating_sub(1);
+        let body: usize = parts.iter().map(|p| 2 + p.data.len()).sum::<usize>()
+            + 2 * parts.len().saturating_sub(1);
         let len = (1 + body + 2) as u16;
         out.extend_from_slice(&HEADER);
         out.push(BROADCAST_ID);
@@ -49,14 +50,23 @@ impl FastReply {
     /// Splits the parameters of a decoded Fast reply (the frame's params: `ERR1 ID1 ...`, the
     /// final packet CRC already checked and removed) into parts, given each device's data
     /// length in request order. Returns `None` when the lengths do not add up.
-    pub fn parts<'a>(params: &'a [u8], lengths: &[usize], out: &mut dyn FnMut(usize, FastPart<'a>)) -> Option<()> {
-        let expected: usize = lengths.iter().map(|l| 2 + l).sum::<usize>() + 2 * lengths.len().saturating_sub(1);
+    pub fn parts<'a>(
+        params: &'a [u8],
+        lengths: &[usize],
+        out: &mut dyn FnMut(usize, FastPart<'a>),
+    ) -> Option<()> {
+        let expected: usize =
+            lengths.iter().map(|l| 2 + l).sum::<usize>() + 2 * lengths.len().saturating_sub(1);
         if params.len() != expected || lengths.is_empty() {
             return None;
         }
         let mut at = 0;
         for (i, &l) in lengths.iter().enumerate() {
-            let part = FastPart { error: ErrorByte(params[at]), id: params[at + 1], data: &params[at + 2..at + 2 + l] };
+            let part = FastPart {
+                error: ErrorByte(params[at]),
+                id: params[at + 1],
+                data: &params[at + 2..at + 2 + l],
+            };
             out(i, part);
             at += 2 + l + if i + 1 < lengths.len() { 2 } else { 0 };
         }

@@ -13,7 +13,10 @@ struct Vector {
 }
 
 fn vectors() -> Vec<Vector> {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/reference/dynamixel/emanual-vectors.json");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/reference/dynamixel/emanual-vectors.json"
+    );
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
     let json: serde_json::Value = serde_json::from_str(&text).unwrap();
     json["vectors"]
@@ -23,7 +26,12 @@ fn vectors() -> Vec<Vector> {
         .map(|v| Vector {
             name: v["name"].as_str().unwrap().to_string(),
             direction: v["direction"].as_str().unwrap().to_string(),
-            bytes: v["hex"].as_str().unwrap().split_whitespace().map(|h| u8::from_str_radix(h, 16).unwrap()).collect(),
+            bytes: v["hex"]
+                .as_str()
+                .unwrap()
+                .split_whitespace()
+                .map(|h| u8::from_str_radix(h, 16).unwrap())
+                .collect(),
         })
         .collect()
 }
@@ -32,7 +40,10 @@ fn vectors() -> Vec<Vector> {
 fn decode_one(v: &Vector) -> (u8, u8, Vec<u8>) {
     let mut d = Decoder::default();
     d.push(&v.bytes);
-    let f = d.next_frame().unwrap_or_else(|| panic!("{}: incomplete", v.name)).unwrap_or_else(|e| panic!("{}: {e}", v.name));
+    let f = d
+        .next_frame()
+        .unwrap_or_else(|| panic!("{}: incomplete", v.name))
+        .unwrap_or_else(|e| panic!("{}: {e}", v.name));
     let out = (f.id, f.instruction, f.params.to_vec());
     assert!(d.next_frame().is_none(), "{}: more than one frame", v.name);
     assert_eq!(d.pending(), 0, "{}: bytes left over", v.name);
@@ -51,17 +62,31 @@ fn every_vector_round_trips() {
         let mut re = Vec::new();
         match v.direction.as_str() {
             "instruction" => {
-                let i = Instruction::decode(inst, &params).unwrap_or_else(|e| panic!("{}: {e}", v.name));
+                let i = Instruction::decode(inst, &params)
+                    .unwrap_or_else(|e| panic!("{}: {e}", v.name));
                 match i {
-                    Instruction::FastSyncRead(s) => fast_lengths = vec![s.length as usize; s.ids.len()],
-                    Instruction::FastBulkRead(b) => fast_lengths = b.entries().map(|e| e.length as usize).collect(),
+                    Instruction::FastSyncRead(s) => {
+                        fast_lengths = vec![s.length as usize; s.ids.len()]
+                    }
+                    Instruction::FastBulkRead(b) => {
+                        fast_lengths = b.entries().map(|e| e.length as usize).collect()
+                    }
                     _ => {}
                 }
-                assert_eq!(i.is_broadcast_only(), id == BROADCAST_ID && i.is_broadcast_only(), "{}", v.name);
+                assert_eq!(
+                    i.is_broadcast_only(),
+                    id == BROADCAST_ID && i.is_broadcast_only(),
+                    "{}",
+                    v.name
+                );
                 i.encode(id, &mut re);
             }
             "status" if id == BROADCAST_ID => {
-                assert!(FastReply::check_running_crcs(&v.bytes, &fast_lengths), "{}: running CRCs", v.name);
+                assert!(
+                    FastReply::check_running_crcs(&v.bytes, &fast_lengths),
+                    "{}: running CRCs",
+                    v.name
+                );
                 let mut parts = Vec::new();
                 FastReply::parts(&params, &fast_lengths, &mut |_, p| parts.push(p))
                     .unwrap_or_else(|| panic!("{}: lengths", v.name));
@@ -85,7 +110,10 @@ fn decoded_meanings_match_the_manual() {
     let (_, _, p) = decode_one(get("ping_unicast_id1_status"));
     let ping = PingReply::decode(&p[1..]).unwrap();
     assert_eq!((ping.model_number, ping.firmware_version), (1030, 38));
-    assert_eq!(dynamixel::Model::from_model_number(ping.model_number), Some(dynamixel::Model::Xm430W210));
+    assert_eq!(
+        dynamixel::Model::from_model_number(ping.model_number),
+        Some(dynamixel::Model::Xm430W210)
+    );
 
     let (_, inst, p) = decode_one(get("read_present_position_instruction"));
     match Instruction::decode(inst, &p).unwrap() {
@@ -98,7 +126,10 @@ fn decoded_meanings_match_the_manual() {
     let (_, inst, p) = decode_one(get("sync_write_goal_position_instruction"));
     match Instruction::decode(inst, &p).unwrap() {
         Instruction::SyncWrite(s) => {
-            let e: Vec<_> = s.entries().map(|(id, d)| (id, u32::from_le_bytes(d.try_into().unwrap()))).collect();
+            let e: Vec<_> = s
+                .entries()
+                .map(|(id, d)| (id, u32::from_le_bytes(d.try_into().unwrap())))
+                .collect();
             assert_eq!(e, [(1, 150), (2, 170)]);
         }
         other => panic!("{other:?}"),
@@ -113,18 +144,24 @@ fn decoded_meanings_match_the_manual() {
     }
     let (_, _, p) = decode_one(get("fast_bulk_read_status_combined"));
     let mut got = Vec::new();
-    FastReply::parts(&p, &[4, 2, 1], &mut |_, part| got.push((part.id, part.data.to_vec()))).unwrap();
+    FastReply::parts(&p, &[4, 2, 1], &mut |_, part| got.push((part.id, part.data.to_vec())))
+        .unwrap();
     assert_eq!(got, [(3, vec![0xA6, 0, 0, 0]), (7, vec![0xA5, 0x01]), (4, vec![0x1F])]);
 }
 
 #[test]
 fn the_misprinted_crcs_are_refused() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/reference/dynamixel/emanual-vectors.json");
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/reference/dynamixel/emanual-vectors.json"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     let mut n = 0;
     for v in json["vectors"].as_array().unwrap() {
         if let Some(hex) = v["hex_as_printed_in_emanual"].as_str() {
-            let bytes: Vec<u8> = hex.split_whitespace().map(|h| u8::from_str_radix(h, 16).unwrap()).collect();
+            let bytes: Vec<u8> =
+                hex.split_whitespace().map(|h| u8::from_str_radix(h, 16).unwrap()).collect();
             let mut d = Decoder::default();
             d.push(&bytes);
             assert!(matches!(d.next_frame(), Some(Err(dynamixel::DecodeError::BadCrc { .. }))));

@@ -24,7 +24,13 @@ struct Pkt {
 }
 
 fn packet() -> impl Strategy<Value = Pkt> {
-    (0u8..=252, any::<bool>(), any::<u8>(), prop::sample::select(vec![0x01u8, 0x02, 0x03, 0x04, 0x83, 0x92]), nasty_bytes(40))
+    (
+        0u8..=252,
+        any::<bool>(),
+        any::<u8>(),
+        prop::sample::select(vec![0x01u8, 0x02, 0x03, 0x04, 0x83, 0x92]),
+        nasty_bytes(40),
+    )
         .prop_map(|(id, status, error, inst, params)| Pkt { id, status, error, inst, params })
 }
 

@@ -131,7 +131,11 @@ fn main() {
             running = false;
             stopped_pending = true;
         }
-        let next_start = if run_id == 0 { idle } else { run_id as f64 * run_length + (run_id + 1) as f64 * idle };
+        let next_start = if run_id == 0 {
+            idle
+        } else {
+            run_id as f64 * run_length + (run_id + 1) as f64 * idle
+        };
         if !running && !stopped_pending && run_id < runs && t >= next_start {
             run_id += 1;
             running = true;
@@ -155,7 +159,11 @@ fn main() {
                 seq[i] += 1;
             }
             let q_ref = center + 10f64.to_radians() * (std::f64::consts::TAU * 0.5 * t).sin();
-            let q = if t >= breach_after && running { center + 60f64.to_radians() } else { q_ref - 0.001 };
+            let q = if t >= breach_after && running {
+                center + 60f64.to_radians()
+            } else {
+                q_ref - 0.001
+            };
             // A current that follows the sine (for plots), about the fixed 2.125 offset.
             let goal = 2.125 + 20.0 * (std::f64::consts::TAU * 0.5 * t).cos();
             let s = State {

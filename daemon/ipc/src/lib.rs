@@ -25,8 +25,8 @@ pub mod services;
 pub mod types;
 
 pub use services::{
-    cleanup_dead_nodes, heartbeat_id, node, qos, valid_joint_name, CleanupReport, ControlService, EventsService,
-    HeartbeatService, Mode, Services, SetpointService, StateService, TimingService,
+    cleanup_dead_nodes, heartbeat_id, node, qos, valid_joint_name, CleanupReport, ControlService,
+    EventsService, HeartbeatService, Mode, Services, SetpointService, StateService, TimingService,
 };
 pub use types::*;
 
@@ -170,10 +170,16 @@ impl Daemon {
     pub fn update_connections(&self) -> Result<(), Error> {
         use iceoryx2::port::update_connections::UpdateConnections;
         for j in &self.joints {
-            j.state.update_connections().map_err(|e| Error::with(format!("update connections of {}", j.name), e))?;
+            j.state
+                .update_connections()
+                .map_err(|e| Error::with(format!("update connections of {}", j.name), e))?;
         }
-        self.events.update_connections().map_err(|e| Error::with("update connections of events".into(), e))?;
-        self.timing.update_connections().map_err(|e| Error::with("update connections of timing".into(), e))?;
+        self.events
+            .update_connections()
+            .map_err(|e| Error::with("update connections of events".into(), e))?;
+        self.timing
+            .update_connections()
+            .map_err(|e| Error::with("update connections of timing".into(), e))?;
         Ok(())
     }
 
@@ -234,11 +240,19 @@ impl Client {
 
     /// Sends `req` and polls for the response until `timeout` (1 ms steps). Blocking; not for an
     /// RT thread. Err on timeout or when no server is connected.
-    pub fn request(&self, client: &ControlClient, req: ControlRequest, timeout: Duration) -> Result<ControlResponse, Error> {
-        let pending = client.send_copy(req).map_err(|e| Error::with("send control request".into(), e))?;
+    pub fn request(
+        &self,
+        client: &ControlClient,
+        req: ControlRequest,
+        timeout: Duration,
+    ) -> Result<ControlResponse, Error> {
+        let pending =
+            client.send_copy(req).map_err(|e| Error::with("send control request".into(), e))?;
         let start = Instant::now();
         loop {
-            if let Some(resp) = pending.receive().map_err(|e| Error::with("receive control response".into(), e))? {
+            if let Some(resp) =
+                pending.receive().map_err(|e| Error::with("receive control response".into(), e))?
+            {
                 return Ok(*resp.payload());
             }
             if start.elapsed() >= timeout {

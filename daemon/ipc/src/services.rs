@@ -142,7 +142,9 @@ impl Services {
 
     fn joint_name(&self, joint: &str, leaf: &str) -> Result<ServiceName, Error> {
         if !valid_joint_name(joint) {
-            return Err(Error::msg(format!("invalid joint name {joint:?}: 1..=64 characters of [A-Za-z0-9_-]")));
+            return Err(Error::msg(format!(
+                "invalid joint name {joint:?}: 1..=64 characters of [A-Za-z0-9_-]"
+            )));
         }
         self.name(format!("{}/joint/{}/{}", self.prefix, joint, leaf))
     }
@@ -173,7 +175,12 @@ impl Services {
     }
 
     /// The per-joint state service.
-    pub fn state<S: Service>(&self, node: &Node<S>, joint: &str, mode: Mode) -> Result<StateService<S>, Error> {
+    pub fn state<S: Service>(
+        &self,
+        node: &Node<S>,
+        joint: &str,
+        mode: Mode,
+    ) -> Result<StateService<S>, Error> {
         let name = self.state_name(joint)?;
         let b = node
             .service_builder(&name)
@@ -189,7 +196,12 @@ impl Services {
     }
 
     /// The per-joint setpoint service.
-    pub fn setpoint<S: Service>(&self, node: &Node<S>, joint: &str, mode: Mode) -> Result<SetpointService<S>, Error> {
+    pub fn setpoint<S: Service>(
+        &self,
+        node: &Node<S>,
+        joint: &str,
+        mode: Mode,
+    ) -> Result<SetpointService<S>, Error> {
         let name = self.setpoint_name(joint)?;
         let b = node
             .service_builder(&name)
@@ -204,7 +216,11 @@ impl Services {
     }
 
     /// The events service.
-    pub fn events<S: Service>(&self, node: &Node<S>, mode: Mode) -> Result<EventsService<S>, Error> {
+    pub fn events<S: Service>(
+        &self,
+        node: &Node<S>,
+        mode: Mode,
+    ) -> Result<EventsService<S>, Error> {
         let name = self.events_name()?;
         let b = node
             .service_builder(&name)
@@ -219,7 +235,11 @@ impl Services {
     }
 
     /// The timing service.
-    pub fn timing<S: Service>(&self, node: &Node<S>, mode: Mode) -> Result<TimingService<S>, Error> {
+    pub fn timing<S: Service>(
+        &self,
+        node: &Node<S>,
+        mode: Mode,
+    ) -> Result<TimingService<S>, Error> {
         let name = self.timing_name()?;
         let b = node
             .service_builder(&name)
@@ -235,7 +255,11 @@ impl Services {
 
     /// The control request-response service. Safe overflow on both directions: neither a client
     /// that stops reading nor a server that falls behind can block the other side.
-    pub fn control<S: Service>(&self, node: &Node<S>, mode: Mode) -> Result<ControlService<S>, Error> {
+    pub fn control<S: Service>(
+        &self,
+        node: &Node<S>,
+        mode: Mode,
+    ) -> Result<ControlService<S>, Error> {
         let name = self.control_name()?;
         let b = node
             .service_builder(&name)
@@ -250,13 +274,19 @@ impl Services {
             .max_clients(qos::CONTROL_MAX_CLIENTS)
             .max_nodes(qos::MAX_NODES);
         match mode {
-            Mode::OpenOrCreate => b.open_or_create().map_err(|e| Error::with(format!("open or create {name}"), e)),
+            Mode::OpenOrCreate => {
+                b.open_or_create().map_err(|e| Error::with(format!("open or create {name}"), e))
+            }
             Mode::Open => b.open().map_err(|e| Error::with(format!("open {name}"), e)),
         }
     }
 
     /// The heartbeat event service, with a deadline of `qos::HEARTBEAT_DEADLINE`.
-    pub fn heartbeat<S: Service>(&self, node: &Node<S>, mode: Mode) -> Result<HeartbeatService<S>, Error> {
+    pub fn heartbeat<S: Service>(
+        &self,
+        node: &Node<S>,
+        mode: Mode,
+    ) -> Result<HeartbeatService<S>, Error> {
         let name = self.heartbeat_name()?;
         let b = node
             .service_builder(&name)
@@ -270,7 +300,9 @@ impl Services {
             .notifier_dead_event(EventId::new(heartbeat_id::NOTIFIER_DEAD))
             .max_nodes(qos::MAX_NODES);
         match mode {
-            Mode::OpenOrCreate => b.open_or_create().map_err(|e| Error::with(format!("open or create {name}"), e)),
+            Mode::OpenOrCreate => {
+                b.open_or_create().map_err(|e| Error::with(format!("open or create {name}"), e))
+            }
             Mode::Open => b.open().map_err(|e| Error::with(format!("open {name}"), e)),
         }
     }
@@ -303,7 +335,9 @@ fn open_ps<S: Service, P: core::fmt::Debug + ZeroCopySend>(
     name: &ServiceName,
 ) -> Result<publish_subscribe::PortFactory<S, P, ()>, Error> {
     match mode {
-        Mode::OpenOrCreate => b.open_or_create().map_err(|e| Error::with(format!("open or create {name}"), e)),
+        Mode::OpenOrCreate => {
+            b.open_or_create().map_err(|e| Error::with(format!("open or create {name}"), e))
+        }
         Mode::Open => b.open().map_err(|e| Error::with(format!("open {name}"), e)),
     }
 }
@@ -312,7 +346,8 @@ fn open_ps<S: Service, P: core::fmt::Debug + ZeroCopySend>(
 /// (`SignalHandlingMode::Disabled`): the daemon installs its own SIGTERM/SIGINT handling, and
 /// iceoryx2's default handler would otherwise swallow them.
 pub fn node<S: Service>(name: &str) -> Result<Node<S>, Error> {
-    let node_name = NodeName::new(name).map_err(|e| Error::with(format!("node name {name:?}"), e))?;
+    let node_name =
+        NodeName::new(name).map_err(|e| Error::with(format!("node name {name:?}"), e))?;
     NodeBuilder::new()
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)

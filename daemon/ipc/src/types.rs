@@ -578,7 +578,12 @@ impl ControlResponse {
             detail: [0; DETAIL_LEN],
         }
     }
-    pub fn refused(request_id: u64, reason: RefusalReason, run_state: RunState, detail: &str) -> Self {
+    pub fn refused(
+        request_id: u64,
+        reason: RefusalReason,
+        run_state: RunState,
+        detail: &str,
+    ) -> Self {
         let mut r = Self::accepted(request_id, run_state, 0);
         r.ok = 0;
         r.refusal = reason as u8;
@@ -650,10 +655,15 @@ impl Event {
     /// The name of `reason` interpreted according to `kind`, if it is a known value.
     pub fn reason_name(&self) -> Option<&'static str> {
         match self.kind().ok()? {
-            EventKind::GuardTrip | EventKind::RunEnded | EventKind::BusFault | EventKind::SetpointRefused => {
+            EventKind::GuardTrip
+            | EventKind::RunEnded
+            | EventKind::BusFault
+            | EventKind::SetpointRefused => {
                 TripReason::try_from(self.reason).ok().map(TripReason::name)
             }
-            EventKind::ClientCommand => ControlKind::try_from(self.reason).ok().map(ControlKind::name),
+            EventKind::ClientCommand => {
+                ControlKind::try_from(self.reason).ok().map(ControlKind::name)
+            }
             _ => None,
         }
     }

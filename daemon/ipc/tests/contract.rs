@@ -10,7 +10,8 @@ use ::ipc::iceoryx2::prelude::{CallbackProgression, Node, NodeState, ZeroCopySen
 use ::ipc::*;
 
 fn prefix(test: &str) -> String {
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
+    let nanos =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
     format!("npidtest-{}-{}-{}", std::process::id(), test, nanos % 1_000_000_000)
 }
 
@@ -291,7 +292,12 @@ fn control_request_response_round_trip() {
     assert!(r.params()[0].value.is_nan());
     let detail = format!("{}=NaN is not finite", key.key());
     active
-        .send_copy(ControlResponse::refused(r.request_id, RefusalReason::NotFinite, RunState::Idle, &detail))
+        .send_copy(ControlResponse::refused(
+            r.request_id,
+            RefusalReason::NotFinite,
+            RunState::Idle,
+            &detail,
+        ))
         .unwrap();
     drop(active);
 
@@ -319,9 +325,7 @@ fn heartbeat_reaches_a_listener() {
     assert_eq!(listener.deadline(), Some(qos::HEARTBEAT_DEADLINE));
     daemon.beat().unwrap();
     let mut ids = Vec::new();
-    listener
-        .timed_wait(|a| ids.push(a.id.as_value()), Duration::from_secs(2))
-        .unwrap();
+    listener.timed_wait(|a| ids.push(a.id.as_value()), Duration::from_secs(2)).unwrap();
     assert!(ids.contains(&heartbeat_id::BEAT), "{ids:?}");
 }
 
@@ -358,7 +362,13 @@ fn dead_subscriber_does_not_block_and_is_cleaned_up() {
     let daemon = Daemon::open(&services, node::<Ipc>("test-daemon").unwrap(), &["wrist"]).unwrap();
 
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child_subscriber_that_dies", "--ignored", "--nocapture", "--test-threads=1"])
+        .args([
+            "--exact",
+            "child_subscriber_that_dies",
+            "--ignored",
+            "--nocapture",
+            "--test-threads=1",
+        ])
         .env("NPID_IPC_CHILD_PREFIX", &p)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -392,7 +402,11 @@ fn dead_subscriber_does_not_block_and_is_cleaned_up() {
     let mut dead_left = 0;
     Node::<Ipc>::list(daemon.node.config(), |s| {
         if let NodeState::Dead(v) = s {
-            if ::ipc::iceoryx2::node::NodeView::details(&v).as_ref().map(|d| d.process_id().value() as u32) == Some(child_pid) {
+            if ::ipc::iceoryx2::node::NodeView::details(&v)
+                .as_ref()
+                .map(|d| d.process_id().value() as u32)
+                == Some(child_pid)
+            {
                 dead_left += 1;
             }
         }

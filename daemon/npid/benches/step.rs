@@ -35,7 +35,12 @@ fn bench_step(c: &mut Criterion) {
             b.iter(|| {
                 let t = k as f64 / 24.0;
                 k += 1;
-                let m = Measurement { t, q: 2.44 + 0.1 * (0.3 * t).sin(), qd_raw: 0.03, present_current_raw: None };
+                let m = Measurement {
+                    t,
+                    q: 2.44 + 0.1 * (0.3 * t).sin(),
+                    qd_raw: 0.03,
+                    present_current_raw: None,
+                };
                 black_box(joint.step(black_box(&m)).unwrap().current.goal_current_raw)
             })
         });
@@ -44,17 +49,24 @@ fn bench_step(c: &mut Criterion) {
 }
 
 fn bench_replay(c: &mut Criterion) {
-    let text = std::fs::read_to_string(repo("../shared/data/companion/data/best_results/raw/nuss_break_c12a_300.csv")).unwrap();
+    let text = std::fs::read_to_string(repo(
+        "../shared/data/companion/data/best_results/raw/nuss_break_c12a_300.csv",
+    ))
+    .unwrap();
     let log = Log::parse(&text).unwrap();
     let params = headline().to_params();
     let mut g = c.benchmark_group("replay");
     g.throughput(Throughput::Elements(log.rows.len() as u64));
-    g.bench_function("headline_1080_rows", |b| b.iter(|| black_box(replay(&params, &log, &[]).unwrap().rows)));
+    g.bench_function("headline_1080_rows", |b| {
+        b.iter(|| black_box(replay(&params, &log, &[]).unwrap().rows))
+    });
     g.bench_function("headline_1080_rows_force_kappa", |b| {
         let force = ["kappa_delta".to_string()];
         b.iter(|| black_box(replay(&params, &log, &force).unwrap().rows))
     });
-    g.bench_function("parse_headline_csv", |b| b.iter(|| black_box(Log::parse(&text).unwrap().rows.len())));
+    g.bench_function("parse_headline_csv", |b| {
+        b.iter(|| black_box(Log::parse(&text).unwrap().rows.len()))
+    });
     g.finish();
 }
 

@@ -271,7 +271,12 @@ struct Check<'a> {
 
 impl Check<'_> {
     fn err(&self, key: &str, value: impl std::fmt::Display, range: String) -> ConfigError {
-        ConfigError::OutOfRange { file: self.file.to_string(), key: key.to_string(), value: value.to_string(), range }
+        ConfigError::OutOfRange {
+            file: self.file.to_string(),
+            key: key.to_string(),
+            value: value.to_string(),
+            range,
+        }
     }
     /// lo <= v <= hi (and finite).
     fn closed(&self, key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
@@ -296,14 +301,16 @@ impl Check<'_> {
 
 impl Config {
     pub fn from_toml_str(text: &str, file: &str) -> Result<Config, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.to_string(), message: e.to_string() })?;
+        let cfg: Config = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { file: file.to_string(), message: e.to_string() })?;
         cfg.validate(file)?;
         Ok(cfg)
     }
 
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { file: file.clone(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::Io { file: file.clone(), message: e.to_string() })?;
         Self::from_toml_str(&text, &file)
     }
 
@@ -338,7 +345,13 @@ impl Config {
             c.closed("reference.step_absolute_target_deg", v, 0.0, 360.0)?;
         }
         if let Some(s) = &r.step_sequence_deg {
-            let targets = parse_sequence(s).map_err(|_| c.err("reference.step_sequence_deg", format!("{s:?}"), "comma-separated degrees".into()))?;
+            let targets = parse_sequence(s).map_err(|_| {
+                c.err(
+                    "reference.step_sequence_deg",
+                    format!("{s:?}"),
+                    "comma-separated degrees".into(),
+                )
+            })?;
             for v in targets {
                 c.closed("reference.step_sequence_deg", v, -180.0, 180.0)?;
             }
@@ -367,8 +380,15 @@ impl Config {
         c.closed("npid.tail_kd", n.tail_kd, 0.0, 100.0)?;
         c.closed("npid.tail_err_thresh_deg", n.tail_err_thresh_deg, 0.0, 180.0)?;
         // The smoothstep divides by (full - thresh), so full must lie strictly above thresh.
-        if !(n.tail_err_full_deg.is_finite() && n.tail_err_full_deg > n.tail_err_thresh_deg && n.tail_err_full_deg <= 180.0) {
-            return Err(c.err("npid.tail_err_full_deg", n.tail_err_full_deg, format!("(npid.tail_err_thresh_deg = {}, 180]", n.tail_err_thresh_deg)));
+        if !(n.tail_err_full_deg.is_finite()
+            && n.tail_err_full_deg > n.tail_err_thresh_deg
+            && n.tail_err_full_deg <= 180.0)
+        {
+            return Err(c.err(
+                "npid.tail_err_full_deg",
+                n.tail_err_full_deg,
+                format!("(npid.tail_err_thresh_deg = {}, 180]", n.tail_err_thresh_deg),
+            ));
         }
         c.closed("npid.fric_coulomb", n.fric_coulomb, 0.0, 10.0)?;
         c.open_lo("npid.fric_vel_scale", n.fric_vel_scale, 0.0, 100.0)?;
@@ -378,8 +398,15 @@ impl Config {
         c.closed("npid.rbf_nodes", n.rbf_nodes as f64, 1.0, MAX_RBF_NODES as f64)?;
         c.open_lo("npid.rbf_width", n.rbf_width, 0.0, 100.0)?;
         c.closed("npid.rbf_center_min", n.rbf_center_min, -100.0, 100.0)?;
-        if !(n.rbf_center_max.is_finite() && n.rbf_center_max > n.rbf_center_min && n.rbf_center_max <= 100.0) {
-            return Err(c.err("npid.rbf_center_max", n.rbf_center_max, format!("(npid.rbf_center_min = {}, 100]", n.rbf_center_min)));
+        if !(n.rbf_center_max.is_finite()
+            && n.rbf_center_max > n.rbf_center_min
+            && n.rbf_center_max <= 100.0)
+        {
+            return Err(c.err(
+                "npid.rbf_center_max",
+                n.rbf_center_max,
+                format!("(npid.rbf_center_min = {}, 100]", n.rbf_center_min),
+            ));
         }
         c.open_lo("npid.max_control", n.max_control, 0.0, 100.0)?;
 
@@ -423,7 +450,11 @@ impl Config {
             max_control: self.to_params().law.max_control(),
             max_current_raw: self.deploy.max_current_raw,
             frequency_hz: sine.then_some(self.reference.frequency_hz),
-            step_start_sec: if step { Some(self.reference.step_start_sec.unwrap_or(0.0)) } else { None },
+            step_start_sec: if step {
+                Some(self.reference.step_start_sec.unwrap_or(0.0))
+            } else {
+                None
+            },
             // The paper's step tables use the last 1.5 s as the tail.
             tail_sec: 1.5,
         }
@@ -471,7 +502,8 @@ impl Config {
             disable_anti_windup: self.tracking.disable_anti_windup,
             gamma_link: n.gamma_link,
         };
-        let feedforward = Feedforward { fric_coulomb: n.fric_coulomb, fric_vel_scale: n.fric_vel_scale };
+        let feedforward =
+            Feedforward { fric_coulomb: n.fric_coulomb, fric_vel_scale: n.fric_vel_scale };
         let npid = NpidParams {
             k_delta: n.k_delta,
             zeta0: n.zeta0,
@@ -507,7 +539,12 @@ impl Config {
                     fric_vel_scale: pid.vf.unwrap_or(n.fric_vel_scale),
                 });
                 let m = PidParams::matched(&npid, &tracking, ff);
-                Law::Pid(PidParams { kp: pid.kp.unwrap_or(m.kp), ki: pid.ki.unwrap_or(m.ki), kd: pid.kd.unwrap_or(m.kd), ..m })
+                Law::Pid(PidParams {
+                    kp: pid.kp.unwrap_or(m.kp),
+                    ki: pid.ki.unwrap_or(m.ki),
+                    kd: pid.kd.unwrap_or(m.kd),
+                    ..m
+                })
             }
         };
         let d = &self.deploy;

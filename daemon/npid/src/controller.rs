@@ -171,7 +171,14 @@ impl Joint {
         finite(Signal::SetpointVelocity, reference.qd_ref)?;
 
         let dt = self.dt;
-        let errors = self.params.tracking.step(&mut self.tracking, q, qd_raw, reference.q_ref, reference.qd_ref, dt);
+        let errors = self.params.tracking.step(
+            &mut self.tracking,
+            q,
+            qd_raw,
+            reference.q_ref,
+            reference.qd_ref,
+            dt,
+        );
         let law = match (&self.params.law, self.npid.as_mut()) {
             (Law::Npid(p), Some(st)) => {
                 let x = RegressorInput {
@@ -192,9 +199,24 @@ impl Joint {
             self.deploy.goal = g;
             current.goal_current_raw = g;
         }
-        let trip = self.params.guard.check(q - q_c, errors.qd_f, m.present_current_raw, self.npid.map_or(0.0, |s| s.zeta));
+        let trip = self.params.guard.check(
+            q - q_c,
+            errors.qd_f,
+            m.present_current_raw,
+            self.npid.map_or(0.0, |s| s.zeta),
+        );
         self.tripped = trip;
         self.t_prev = Some(t);
-        Ok(Sample { t, q, qd_raw, reference, errors, law, current, present_current_raw: m.present_current_raw, trip })
+        Ok(Sample {
+            t,
+            q,
+            qd_raw,
+            reference,
+            errors,
+            law,
+            current,
+            present_current_raw: m.present_current_raw,
+            trip,
+        })
     }
 }

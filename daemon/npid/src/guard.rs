@@ -46,14 +46,23 @@ pub struct GuardParams {
 impl GuardParams {
     /// The first guard that trips, in the order position, velocity, current, zeta.
     #[inline]
-    pub fn check(&self, q_minus_centre: f64, qd: f64, present_current_raw: Option<f64>, zeta: f64) -> Option<Trip> {
+    pub fn check(
+        &self,
+        q_minus_centre: f64,
+        qd: f64,
+        present_current_raw: Option<f64>,
+        zeta: f64,
+    ) -> Option<Trip> {
         let over = |reason, value: f64, limit: Option<f64>| match limit {
             Some(l) if value.abs() > l => Some(Trip { reason, value: value.abs(), limit: l }),
             _ => None,
         };
         over(TripReason::Position, deg(q_minus_centre), self.q_abs_guard_deg)
             .or_else(|| over(TripReason::Velocity, qd, self.velocity_abs_max_rad_s))
-            .or_else(|| present_current_raw.and_then(|i| over(TripReason::Current, i, self.current_abs_max_raw)))
+            .or_else(|| {
+                present_current_raw
+                    .and_then(|i| over(TripReason::Current, i, self.current_abs_max_raw))
+            })
             .or_else(|| over(TripReason::Zeta, zeta, self.zeta_abs_max))
     }
 }

@@ -162,7 +162,15 @@ impl LawOutput {
 
 impl NpidParams {
     /// One step of part B, steps 7-12. `x` carries q and qd; `qd_ref` drives the feedforward.
-    pub fn step(&self, st: &mut NpidState, err: &Errors, x: &RegressorInput, qd_ref: f64, dt: f64, f: &Forcing) -> LawOutput {
+    pub fn step(
+        &self,
+        st: &mut NpidState,
+        err: &Errors,
+        x: &RegressorInput,
+        qd_ref: f64,
+        dt: f64,
+        f: &Forcing,
+    ) -> LawOutput {
         let psi = err.psi;
         // 7. NN term.
         let n = self.rbf.rbf_nodes.clamp(1, MAX_RBF_NODES);
@@ -182,7 +190,8 @@ impl NpidParams {
         let (u_cmd, saturated) = saturate(u_raw, self.max_control);
         // 12. Adaptation, frozen while saturated unless switched off.
         let zeta_rate = psi * v - self.zeta_leak * (st.zeta - self.zeta_soft).max(0.0);
-        let zeta_dot = if saturated && !self.disable_freeze_zeta_on_saturation { 0.0 } else { zeta_rate };
+        let zeta_dot =
+            if saturated && !self.disable_freeze_zeta_on_saturation { 0.0 } else { zeta_rate };
         let adapt_nn = !saturated || self.disable_freeze_nn_on_saturation;
         if adapt_nn {
             let a = self.alpha * psi * psi;

@@ -10,7 +10,8 @@ use std::collections::BTreeMap;
 use std::f64::consts::PI;
 
 /// The zeta levels whose first crossing time is reported, with the companion's JSON keys.
-pub const ZETA_CROSSINGS: [(&str, f64); 4] = [("z=1.0", 1.0), ("z=1.2", 1.2), ("z=1.4", 1.4), ("z=pi/2", PI / 2.0)];
+pub const ZETA_CROSSINGS: [(&str, f64); 4] =
+    [("z=1.0", 1.0), ("z=1.2", 1.2), ("z=1.4", 1.4), ("z=pi/2", PI / 2.0)];
 
 /// Percentile with linear interpolation between order statistics (numpy's default), p in [0, 100].
 pub fn percentile(values: &[f64], p: f64) -> f64 {
@@ -21,12 +22,20 @@ pub fn percentile(values: &[f64], p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
     let pos = p / 100.0 * (v.len() - 1) as f64;
     let (i, frac) = (pos.floor() as usize, pos.fract());
-    if i + 1 < v.len() { v[i] + frac * (v[i + 1] - v[i]) } else { v[i] }
+    if i + 1 < v.len() {
+        v[i] + frac * (v[i + 1] - v[i])
+    } else {
+        v[i]
+    }
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
     let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
-    if n == 0 { f64::NAN } else { s / n as f64 }
+    if n == 0 {
+        f64::NAN
+    } else {
+        s / n as f64
+    }
 }
 
 /// Error statistics (deg) of a slice of errors (rad).
@@ -139,7 +148,8 @@ fn pearson(x: &[f64], y: &[f64]) -> f64 {
 }
 
 fn span(v: &[f64]) -> f64 {
-    v.iter().copied().fold(f64::NEG_INFINITY, f64::max) - v.iter().copied().fold(f64::INFINITY, f64::min)
+    v.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        - v.iter().copied().fold(f64::INFINITY, f64::min)
 }
 
 impl RunMetrics {
@@ -168,9 +178,15 @@ impl RunMetrics {
             _ => (None, None),
         };
         let step = ctx.step_start_sec.map(|ts| {
-            let post: Vec<f64> = t.iter().zip(&e).filter(|(ti, _)| **ti >= ts + 1.5).map(|(_, e)| *e).collect();
+            let post: Vec<f64> =
+                t.iter().zip(&e).filter(|(ti, _)| **ti >= ts + 1.5).map(|(_, e)| *e).collect();
             let t_end = t.last().copied().unwrap_or(0.0);
-            let tail: Vec<f64> = t.iter().zip(&e).filter(|(ti, _)| **ti >= t_end - ctx.tail_sec).map(|(_, e)| *e).collect();
+            let tail: Vec<f64> = t
+                .iter()
+                .zip(&e)
+                .filter(|(ti, _)| **ti >= t_end - ctx.tail_sec)
+                .map(|(_, e)| *e)
+                .collect();
             let (p, tl) = (ErrorStats::of(&post), ErrorStats::of(&tail));
             StepMetrics {
                 final_error_deg: e.last().map_or(f64::NAN, |e| deg(*e)),
@@ -193,7 +209,8 @@ impl RunMetrics {
             zeta_dot_p95: percentile(&zeta_dot, 95.0),
             u_sat_ratio: s.iter().filter(|x| x.law.saturated).count() as f64 / n,
             cross,
-            effort_ratio: mean(s.iter().map(|x| x.current.goal_current_raw.abs())) / ctx.max_current_raw,
+            effort_ratio: mean(s.iter().map(|x| x.current.goal_current_raw.abs()))
+                / ctx.max_current_raw,
             u_activity_ratio: mean(s.iter().map(|x| x.law.u_cmd.abs())) / ctx.max_control,
             u_abs_max: s.iter().map(|x| x.law.u_cmd.abs()).fold(0.0, f64::max),
             span_ratio: span(&q) / span(&q_ref),
@@ -293,7 +310,10 @@ impl Tuner {
     pub fn score_j(&self, m: &ScoreInputs) -> f64 {
         let pi_u = (self.r_u_min - m.u_activity_ratio).max(0.0);
         let pi_zeta = (m.zeta_abs_max - self.zeta_abs_max).max(0.0);
-        1.0 * m.mae_deg + 0.6 * m.rmse_deg + 0.2 * m.p95_deg + 0.03 * m.max_deg
+        1.0 * m.mae_deg
+            + 0.6 * m.rmse_deg
+            + 0.2 * m.p95_deg
+            + 0.03 * m.max_deg
             + 1.5 * (10.0 * m.sat_ratio)
             + 0.1 * (5.0 * m.effort_ratio)
             + 0.8 * (10.0 * (1.0 - m.span_ratio).abs())

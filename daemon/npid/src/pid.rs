@@ -23,10 +23,20 @@ pub struct PidParams {
 impl PidParams {
     /// The NPID frozen at zeta0 with no NN term: u = -N(zeta0) k_delta Psi, expanded with
     /// Psi = e_dot + 2 gamma e + gamma^2 e_int. Same front end, same max_control.
-    pub fn matched(npid: &NpidParams, tracking: &TrackingParams, feedforward: Option<Feedforward>) -> Self {
+    pub fn matched(
+        npid: &NpidParams,
+        tracking: &TrackingParams,
+        feedforward: Option<Feedforward>,
+    ) -> Self {
         let k = NpidParams::nussbaum(npid.zeta0) * npid.k_delta;
         let g = tracking.gamma_link;
-        PidParams { kp: 2.0 * g * k, ki: g * g * k, kd: k, feedforward, max_control: npid.max_control }
+        PidParams {
+            kp: 2.0 * g * k,
+            ki: g * g * k,
+            kd: k,
+            feedforward,
+            max_control: npid.max_control,
+        }
     }
 
     #[inline]

@@ -63,7 +63,8 @@ impl RbfParams {
         if self.rbf_nodes <= 1 {
             return 0.5 * (self.rbf_center_min + self.rbf_center_max);
         }
-        self.rbf_center_min + (self.rbf_center_max - self.rbf_center_min) * j as f64 / (self.rbf_nodes - 1) as f64
+        self.rbf_center_min
+            + (self.rbf_center_max - self.rbf_center_min) * j as f64 / (self.rbf_nodes - 1) as f64
     }
 
     /// All centres, in the first `rbf_nodes` entries.
@@ -111,7 +112,12 @@ impl PhiForm {
 
     /// phi(x) into the first `rbf_nodes` entries of `out`; returns that slice.
     #[inline]
-    pub fn phi<'a>(self, p: &RbfParams, x: &RegressorInput, out: &'a mut [f64; MAX_RBF_NODES]) -> &'a [f64] {
+    pub fn phi<'a>(
+        self,
+        p: &RbfParams,
+        x: &RegressorInput,
+        out: &'a mut [f64; MAX_RBF_NODES],
+    ) -> &'a [f64] {
         match self {
             PhiForm::DeployedVector => phi_rotated(p, &[x.e, x.e_dot, x.q_pred, x.psi], 1, out),
             PhiForm::PaperA => phi_rotated(p, &[x.psi, x.q, x.qd], 0, out),
@@ -124,7 +130,12 @@ impl PhiForm {
 /// rotation 1 is the deployed layout, 0 part A's diagonal layout. Public so tests can show that
 /// only rotation 1 reproduces the logs.
 #[inline]
-pub fn phi_rotated<'a, const D: usize>(p: &RbfParams, x: &[f64; D], rotation: usize, out: &'a mut [f64; MAX_RBF_NODES]) -> &'a [f64] {
+pub fn phi_rotated<'a, const D: usize>(
+    p: &RbfParams,
+    x: &[f64; D],
+    rotation: usize,
+    out: &'a mut [f64; MAX_RBF_NODES],
+) -> &'a [f64] {
     let n = p.rbf_nodes.clamp(1, MAX_RBF_NODES);
     let c = p.centres();
     let k = -0.5 / (p.rbf_width * p.rbf_width);

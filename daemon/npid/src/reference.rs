@@ -95,7 +95,11 @@ pub enum Reference {
     /// npid.md B.3: s = min(1, t / soft_start_sec); q_ref = s A sin(w t);
     /// qd_ref = s A w cos(w t). The ramp's own derivative s' A sin(w t) is dropped, as in the
     /// published runs (the logs match this form, not the exact derivative).
-    Sine { amplitude_rad: f64, frequency_hz: f64, soft_start_sec: f64 },
+    Sine {
+        amplitude_rad: f64,
+        frequency_hz: f64,
+        soft_start_sec: f64,
+    },
     Steps(StepSequence),
     /// Hold the centre.
     Hold,

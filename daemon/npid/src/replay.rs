@@ -43,7 +43,11 @@ impl Log {
         for (row, line) in lines.enumerate() {
             let fields: Vec<&str> = line.split(',').collect();
             if fields.len() != columns.len() {
-                return Err(LogError::FieldCount { row, expected: columns.len(), found: fields.len() });
+                return Err(LogError::FieldCount {
+                    row,
+                    expected: columns.len(),
+                    found: fields.len(),
+                });
             }
             let mut values = Vec::with_capacity(fields.len());
             for (col, f) in fields.iter().enumerate() {
@@ -60,7 +64,10 @@ impl Log {
     }
 
     pub fn index(&self, name: &str) -> Result<usize, LogError> {
-        self.columns.iter().position(|c| c == name).ok_or_else(|| LogError::MissingColumn(name.to_string()))
+        self.columns
+            .iter()
+            .position(|c| c == name)
+            .ok_or_else(|| LogError::MissingColumn(name.to_string()))
     }
 }
 
@@ -141,7 +148,13 @@ pub const T_PRINT: f64 = 0.6e-6;
 /// Golden-section search of t in [t_log - T_PRINT, t_log + T_PRINT] minimising the squared
 /// reference residual; q_ref residuals dominate except near the sine's turning points, where
 /// qd_ref carries the information.
-fn refine_t(reference: &crate::reference::Reference, q_c: f64, t_log: f64, q_ref: f64, qd_ref: f64) -> f64 {
+fn refine_t(
+    reference: &crate::reference::Reference,
+    q_c: f64,
+    t_log: f64,
+    q_ref: f64,
+    qd_ref: f64,
+) -> f64 {
     let cost = |t: f64| {
         let r = reference.sample(t);
         let (a, b) = (q_c + r.q_ref - q_ref, r.qd_ref - qd_ref);
@@ -168,7 +181,11 @@ fn refine_t(reference: &crate::reference::Reference, q_c: f64, t_log: f64, q_ref
     }
     let t = 0.5 * (lo + hi);
     // Keep the printed value when it is as good (e.g. a constant reference).
-    if cost(t) < cost(t_log) { t } else { t_log }
+    if cost(t) < cost(t_log) {
+        t
+    } else {
+        t_log
+    }
 }
 
 /// Replays `log` through a fresh joint built from `params` with refined time stamps; see
@@ -179,7 +196,12 @@ pub fn replay(params: &ControllerParams, log: &Log, force: &[String]) -> Result<
 
 /// Replays `log` through a fresh joint built from `params`. `force` names internals taken from
 /// the log (see [`FORCEABLE`]); forced columns are not compared.
-pub fn replay_with(params: &ControllerParams, log: &Log, force: &[String], stamps: TimeStamps) -> Result<Report, LogError> {
+pub fn replay_with(
+    params: &ControllerParams,
+    log: &Log,
+    force: &[String],
+    stamps: TimeStamps,
+) -> Result<Report, LogError> {
     let it = log.index("t")?;
     let iq = log.index("q_meas_rad")?;
     let iqd = log.index("qd_meas_rad_s")?;
@@ -196,7 +218,9 @@ pub fn replay_with(params: &ControllerParams, log: &Log, force: &[String], stamp
     let compared: Vec<(usize, usize)> = COLUMNS
         .iter()
         .enumerate()
-        .filter(|(_, (name, npid_only, _))| (is_npid || !npid_only) && !force.iter().any(|f| f == name))
+        .filter(|(_, (name, npid_only, _))| {
+            (is_npid || !npid_only) && !force.iter().any(|f| f == name)
+        })
         .filter_map(|(k, (name, _, _))| log.index(name).ok().map(|col| (k, col)))
         .collect();
     let a = params.tracking.qd_lpf_alpha;
@@ -219,7 +243,9 @@ pub fn replay_with(params: &ControllerParams, log: &Log, force: &[String], stamp
         let qd_raw = (qd_f - (1.0 - a) * qd_f_prev) / a;
         qd_f_prev = qd_f;
         let t = match refs {
-            Some((ir, ird)) if r.iter().all(|v| v.is_finite()) => refine_t(&params.reference, q_c, r[it], r[ir], r[ird]),
+            Some((ir, ird)) if r.iter().all(|v| v.is_finite()) => {
+                refine_t(&params.reference, q_c, r[it], r[ir], r[ird])
+            }
             _ => r[it],
         };
         let m = Measurement { t, q: r[iq], qd_raw, present_current_raw: ii.map(|i| r[i]) };

@@ -45,7 +45,15 @@ pub struct Errors {
 impl TrackingParams {
     /// `q_ref`, `qd_ref` are absolute (rad); `qd_raw` is the register velocity (rad/s).
     #[inline]
-    pub fn step(&self, st: &mut TrackingState, q: f64, qd_raw: f64, q_ref: f64, qd_ref: f64, dt: f64) -> Errors {
+    pub fn step(
+        &self,
+        st: &mut TrackingState,
+        q: f64,
+        qd_raw: f64,
+        q_ref: f64,
+        qd_ref: f64,
+        dt: f64,
+    ) -> Errors {
         let a = self.qd_lpf_alpha;
         let qd_f = (1.0 - a) * st.qd_f + a * qd_raw;
         let q_pred = q + self.predict_horizon_sec * qd_f;

@@ -43,7 +43,12 @@ fn allocations_in_steps(joint: &mut Joint, from: usize, steps: usize) -> usize {
     let mut acc = 0.0;
     for k in from..from + steps {
         let t = k as f64 / 24.0;
-        let m = Measurement { t, q: 2.44 + 0.1 * (0.3 * t).sin(), qd_raw: 0.03 * (0.3 * t).cos(), present_current_raw: Some(1.0) };
+        let m = Measurement {
+            t,
+            q: 2.44 + 0.1 * (0.3 * t).sin(),
+            qd_raw: 0.03 * (0.3 * t).cos(),
+            present_current_raw: Some(1.0),
+        };
         let s = joint.step(&m).unwrap();
         acc += s.current.goal_current_raw;
     }
@@ -57,9 +62,15 @@ fn controller_steps_do_not_allocate() {
     type Edit = Box<dyn Fn(&mut npid::config::Config)>;
     let variants: [(&str, Edit); 6] = [
         ("npid deployed vector", Box::new(|_| {})),
-        ("npid deployed vector, 32 nodes", Box::new(|c| c.npid.rbf_nodes = npid::rbf::MAX_RBF_NODES)),
+        (
+            "npid deployed vector, 32 nodes",
+            Box::new(|c| c.npid.rbf_nodes = npid::rbf::MAX_RBF_NODES),
+        ),
         ("npid part A", Box::new(|c| c.npid.phi_form = PhiFormName::PaperA)),
-        ("npid, NN adapting while saturated", Box::new(|c| c.npid.disable_freeze_nn_on_saturation = true)),
+        (
+            "npid, NN adapting while saturated",
+            Box::new(|c| c.npid.disable_freeze_nn_on_saturation = true),
+        ),
         ("pid", Box::new(|c| c.controller.kind = ControllerKind::Pid)),
         ("pid_ff", Box::new(|c| c.controller.kind = ControllerKind::PidFf)),
     ];

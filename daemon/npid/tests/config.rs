@@ -45,7 +45,12 @@ fn out_of_range_names_file_key_and_range() {
         ("command_sign = -1", "command_sign = 2", "deploy.command_sign", "{-1, 1}"),
         ("rbf_nodes = 11", "rbf_nodes = 64", "npid.rbf_nodes", "[1, 32]"),
         ("max_control = 0.0632", "max_control = -0.0632", "npid.max_control", "(0, 100]"),
-        ("tail_err_full_deg = 4.0", "tail_err_full_deg = 1.0", "npid.tail_err_full_deg", "(npid.tail_err_thresh_deg = 1.5, 180]"),
+        (
+            "tail_err_full_deg = 4.0",
+            "tail_err_full_deg = 1.0",
+            "npid.tail_err_full_deg",
+            "(npid.tail_err_thresh_deg = 1.5, 180]",
+        ),
         ("rate = 24.0", "rate = nan", "run.rate", "(0, 10000]"),
         ("q_abs_guard_deg = 35.0", "q_abs_guard_deg = 0.0", "guard.q_abs_guard_deg", "(0, 180]"),
     ];
@@ -62,7 +67,8 @@ fn missing_required_key_and_wrong_type_are_refused() {
     let text = headline_text().replace("k_delta = 0.133634547\n", "");
     let e = Config::from_toml_str(&text, "m.toml").unwrap_err().to_string();
     assert!(e.contains("m.toml") && e.contains("k_delta"), "{e}");
-    let text = headline_text().replace("reference_shape = \"sine\"", "reference_shape = \"square\"");
+    let text =
+        headline_text().replace("reference_shape = \"sine\"", "reference_shape = \"square\"");
     assert!(Config::from_toml_str(&text, "m.toml").is_err());
 }
 
@@ -78,7 +84,8 @@ fn headline_matches_the_article_parameter_table() {
     // tables/article_best_params.csv (Table 6) and the run command must agree.
     let cfg = common::config("headline.toml");
     let v = toml::Value::try_from(&cfg).unwrap();
-    let text = std::fs::read_to_string(common::companion("tables/article_best_params.csv")).unwrap();
+    let text =
+        std::fs::read_to_string(common::companion("tables/article_best_params.csv")).unwrap();
     let mut n = 0;
     for line in text.lines().skip(1) {
         let (key, value) = line.split_once(',').unwrap();

@@ -15,7 +15,14 @@ fn close(a: f64, b: f64, tol: f64) {
 }
 
 fn tracking() -> TrackingParams {
-    TrackingParams { qd_lpf_alpha: 0.5, predict_horizon_sec: 0.1, max_abs_e_dot: 1.0, integral_limit: 0.2, disable_anti_windup: false, gamma_link: 2.0 }
+    TrackingParams {
+        qd_lpf_alpha: 0.5,
+        predict_horizon_sec: 0.1,
+        max_abs_e_dot: 1.0,
+        integral_limit: 0.2,
+        disable_anti_windup: false,
+        gamma_link: 2.0,
+    }
 }
 
 #[test]
@@ -108,20 +115,30 @@ fn law_step_by_hand() {
     close(out.zeta, p.zeta0, 0.0);
     close(out.psi_hat_norm, 0.0, 0.0);
     // ... unless the companion switches say otherwise.
-    let q = NpidParams { disable_freeze_zeta_on_saturation: true, disable_freeze_nn_on_saturation: true, ..p };
+    let q = NpidParams {
+        disable_freeze_zeta_on_saturation: true,
+        disable_freeze_nn_on_saturation: true,
+        ..p
+    };
     let mut st = NpidState::new(&q);
     let out = q.step(&mut st, &err, &x, 0.0, 1.0 / 24.0, &Forcing::NONE);
     assert!(out.zeta > q.zeta0 && out.psi_hat_norm > 0.0);
 
     // One-sided leak above zeta_soft with Psi = 0: zeta_dot = -zeta_leak (zeta - zeta_soft).
     let mut st = NpidState { zeta: 1.5, ..NpidState::new(&p) };
-    let out = p.step(&mut st, &npid::tracking::Errors::default(), &x, 0.0, 1.0 / 24.0, &Forcing::NONE);
+    let out =
+        p.step(&mut st, &npid::tracking::Errors::default(), &x, 0.0, 1.0 / 24.0, &Forcing::NONE);
     close(out.zeta_dot, -0.0237735451 * (1.5 - 0.9891853160), 1e-15);
 }
 
 #[test]
 fn direct_baseline_is_a_configuration() {
-    let p = NpidParams { zeta_leak: 0.0, tail_kd: 0.0, feedforward: Feedforward { fric_coulomb: 0.0, fric_vel_scale: 1.0 }, ..npid() };
+    let p = NpidParams {
+        zeta_leak: 0.0,
+        tail_kd: 0.0,
+        feedforward: Feedforward { fric_coulomb: 0.0, fric_vel_scale: 1.0 },
+        ..npid()
+    };
     assert!(p.is_direct_baseline() && !npid().is_direct_baseline());
     // eq. (13): zeta_dot = (k + kappa) Psi^2 even far above zeta_soft.
     let mut st = NpidState { zeta: 1.5, ..NpidState::new(&p) };
@@ -156,7 +173,12 @@ fn part_a_vector_form() {
 
 #[test]
 fn deployed_regressor_by_hand() {
-    let rbf = RbfParams { rbf_nodes: 11, rbf_width: 1.4631904539, rbf_center_min: -3.2, rbf_center_max: 3.2 };
+    let rbf = RbfParams {
+        rbf_nodes: 11,
+        rbf_width: 1.4631904539,
+        rbf_center_min: -3.2,
+        rbf_center_max: 3.2,
+    };
     close(rbf.centre(0), -3.2, 1e-15);
     close(rbf.centre(5), 0.0, 1e-15);
     close(rbf.centre(10), 3.2, 1e-15);
@@ -184,7 +206,11 @@ fn deployed_regressor_by_hand() {
     close(d[5], (-(0.01 + 0.04 + 2.44f64.powi(2) + 0.0025) / (2.0 * w2)).exp(), 1e-15);
     // A one-node RBF sits at the midpoint.
     let one = RbfParams { rbf_nodes: 1, ..rbf };
-    close(PhiForm::DeployedVector.phi(&one, &x, &mut buf)[0], (-(0.01 + 0.04 + 2.44f64.powi(2) + 0.0025) / (2.0 * w2)).exp(), 1e-15);
+    close(
+        PhiForm::DeployedVector.phi(&one, &x, &mut buf)[0],
+        (-(0.01 + 0.04 + 2.44f64.powi(2) + 0.0025) / (2.0 * w2)).exp(),
+        1e-15,
+    );
     // Up to MAX_RBF_NODES nodes, each in (0, 1].
     let big = RbfParams { rbf_nodes: MAX_RBF_NODES, ..rbf };
     let v = PhiForm::DeployedVector.phi(&big, &x, &mut buf);
@@ -193,7 +219,14 @@ fn deployed_regressor_by_hand() {
 
 #[test]
 fn deployment_chain() {
-    let d = DeployParams { torque_to_current: 210.0, control_output_scale: 1.0, current_bias_raw: -0.5, command_sign: -1.0, max_current_raw: 39.0, max_current_slew: 24.0 };
+    let d = DeployParams {
+        torque_to_current: 210.0,
+        control_output_scale: 1.0,
+        current_bias_raw: -0.5,
+        command_sign: -1.0,
+        max_current_raw: 39.0,
+        max_current_slew: 24.0,
+    };
     let mut st = DeployState::default();
     // u = 0.01: current_from_u = 2.1, target = -0.5 - 2.1 = -2.6; slew 24/24 = 1 per step.
     let c = d.step(&mut st, 0.01, 1.0 / 24.0);
@@ -235,7 +268,13 @@ fn reference_generators() {
     close(seq.sample(4.0).q_ref, 40f64.to_radians(), 1e-15);
     close(seq.sample(6.0).q_ref, 20f64.to_radians(), 1e-15);
     close(seq.sample(100.0).q_ref, 0.0, 1e-15);
-    let hard = Reference::Steps(StepSequence { start_sec: 1.0, segment_sec: 0.0, ramp_sec: 0.0, shape: StepShape::Hard, targets_rad: vec![0.3] });
+    let hard = Reference::Steps(StepSequence {
+        start_sec: 1.0,
+        segment_sec: 0.0,
+        ramp_sec: 0.0,
+        shape: StepShape::Hard,
+        targets_rad: vec![0.3],
+    });
     close(hard.sample(0.99).q_ref, 0.0, 0.0);
     close(hard.sample(1.0).q_ref, 0.3, 0.0);
     let mut ext = npid::reference::ExternalSetpoint::default();
@@ -248,7 +287,11 @@ fn reference_generators() {
 fn matched_pid_equals_frozen_npid() {
     // With psi_hat = 0, zeta held at zeta0 and no tail/feedforward, the NPID's u equals the
     // matched PID's on the same errors.
-    let n = NpidParams { tail_kd: 0.0, feedforward: Feedforward { fric_coulomb: 0.0, fric_vel_scale: 1.0 }, ..npid() };
+    let n = NpidParams {
+        tail_kd: 0.0,
+        feedforward: Feedforward { fric_coulomb: 0.0, fric_vel_scale: 1.0 },
+        ..npid()
+    };
     let t = TrackingParams { gamma_link: 1.1824623105, ..tracking() };
     let pid = PidParams::matched(&n, &t, None);
     let mut ts = TrackingState::default();

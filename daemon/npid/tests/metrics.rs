@@ -18,7 +18,10 @@ fn percentile_is_linear_interpolation() {
 fn archive_penalties_are_reproduced() {
     // The 24-trial archive: penalised trials scored 1e6 + 100 * excess (zeta growth over 0.18,
     // tail P95 over 8 deg); unpenalised trials get no penalty.
-    let text = std::fs::read_to_string(common::companion("data/optuna_trials/nussbaum_plus_optuna_20260409_trials.csv")).unwrap();
+    let text = std::fs::read_to_string(common::companion(
+        "data/optuna_trials/nussbaum_plus_optuna_20260409_trials.csv",
+    ))
+    .unwrap();
     let mut rdr = text.lines();
     let header: Vec<&str> = rdr.next().unwrap().split(',').collect();
     let idx = |n: &str| header.iter().position(|h| *h == n).unwrap();
@@ -30,9 +33,19 @@ fn archive_penalties_are_reproduced() {
         let f: Vec<&str> = line.split(',').collect();
         let num = |i: usize| f[i].parse::<f64>().unwrap();
         let m = ScoreInputs {
-            samples: 1440, mae_deg: 0.0, rmse_deg: 0.0, p95_deg: 0.0, max_deg: 0.0, sat_ratio: 0.0, effort_ratio: 0.0,
-            span_ratio: 1.0, u_activity_ratio: 0.0, zeta_abs_max: 0.0, u_max: 0.0,
-            zeta_growth: num(i_zg), tail_p95_deg: Some(num(i_tail)),
+            samples: 1440,
+            mae_deg: 0.0,
+            rmse_deg: 0.0,
+            p95_deg: 0.0,
+            max_deg: 0.0,
+            sat_ratio: 0.0,
+            effort_ratio: 0.0,
+            span_ratio: 1.0,
+            u_activity_ratio: 0.0,
+            zeta_abs_max: 0.0,
+            u_max: 0.0,
+            zeta_growth: num(i_zg),
+            tail_p95_deg: Some(num(i_tail)),
         };
         let score = num(i_score);
         match tuner.penalty(&m) {
@@ -51,8 +64,19 @@ fn archive_penalties_are_reproduced() {
 fn score_j_by_hand_and_hard_filters() {
     let t = Tuner { r_u_min: 0.2, ..Tuner::default() };
     let m = ScoreInputs {
-        samples: 100, mae_deg: 1.0, rmse_deg: 2.0, p95_deg: 3.0, max_deg: 4.0, sat_ratio: 0.1, effort_ratio: 0.2,
-        span_ratio: 0.9, u_activity_ratio: 0.1, zeta_abs_max: 21.0, u_max: 0.06, zeta_growth: 0.1, tail_p95_deg: None,
+        samples: 100,
+        mae_deg: 1.0,
+        rmse_deg: 2.0,
+        p95_deg: 3.0,
+        max_deg: 4.0,
+        sat_ratio: 0.1,
+        effort_ratio: 0.2,
+        span_ratio: 0.9,
+        u_activity_ratio: 0.1,
+        zeta_abs_max: 21.0,
+        u_max: 0.06,
+        zeta_growth: 0.1,
+        tail_p95_deg: None,
     };
     // 1 + 1.2 + 0.6 + 0.12 + 1.5 + 0.1 + 0.8 + 0.8 + 0.1 + 0.003
     assert!((t.score_j(&m) - 6.223).abs() < 1e-12, "{}", t.score_j(&m));
@@ -66,8 +90,15 @@ fn score_j_by_hand_and_hard_filters() {
 #[test]
 fn headline_window_metrics() {
     let cfg = common::config("headline.toml");
-    let r = replay(&cfg.to_params(), &common::headline_log(), &["kappa_delta".to_string()]).unwrap();
-    let ctx = MetricsContext { max_control: 0.0632, max_current_raw: 39.0, frequency_hz: Some(0.05), step_start_sec: None, tail_sec: 0.0 };
+    let r =
+        replay(&cfg.to_params(), &common::headline_log(), &["kappa_delta".to_string()]).unwrap();
+    let ctx = MetricsContext {
+        max_control: 0.0632,
+        max_current_raw: 39.0,
+        frequency_hz: Some(0.05),
+        step_start_sec: None,
+        tail_sec: 0.0,
+    };
     let m = RunMetrics::compute(&r.samples, &ctx);
     // Published (full 300 s): zeta_start 0.885692967, first crossing of 1.0 at 31.083464 s.
     assert_eq!(m.zeta_start, 0.885692967);
@@ -80,7 +111,16 @@ fn headline_window_metrics() {
     assert!((m.errors.max_deg - 6.529984034231398).abs() < 1e-8, "{}", m.errors.max_deg);
     assert!(m.u_sat_ratio > 0.0 && m.u_sat_ratio < 0.05, "{}", m.u_sat_ratio);
     let json = serde_json::to_value(&m).unwrap();
-    for k in ["mae_deg", "rmse_deg", "p95_deg", "max_deg", "u_sat_ratio", "zeta_growth", "cross", "zeta_dot_p95"] {
+    for k in [
+        "mae_deg",
+        "rmse_deg",
+        "p95_deg",
+        "max_deg",
+        "u_sat_ratio",
+        "zeta_growth",
+        "cross",
+        "zeta_dot_p95",
+    ] {
         assert!(json.get(k).is_some(), "{k}");
     }
 }

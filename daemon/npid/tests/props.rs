@@ -7,7 +7,14 @@ use npid::{Joint, Measurement, StepError};
 use proptest::prelude::*;
 
 fn deploy(slew: f64, max: f64, sign: f64, bias: f64) -> DeployParams {
-    DeployParams { torque_to_current: 210.0, control_output_scale: 1.0, current_bias_raw: bias, command_sign: sign, max_current_raw: max, max_current_slew: slew }
+    DeployParams {
+        torque_to_current: 210.0,
+        control_output_scale: 1.0,
+        current_bias_raw: bias,
+        command_sign: sign,
+        max_current_raw: max,
+        max_current_slew: slew,
+    }
 }
 
 proptest! {
@@ -90,14 +97,29 @@ fn guards_trip_with_typed_reasons_and_latch() {
     let mut joint = Joint::new(cfg.to_params());
     joint.step(&Measurement { t: 0.0, q: 2.44, qd_raw: 0.0, present_current_raw: None }).unwrap();
     // 36 deg away from the locked centre: the 35 deg q guard trips.
-    let s = joint.step(&Measurement { t: 1.0 / 24.0, q: 2.44 + 36f64.to_radians(), qd_raw: 0.0, present_current_raw: None }).unwrap();
+    let s = joint
+        .step(&Measurement {
+            t: 1.0 / 24.0,
+            q: 2.44 + 36f64.to_radians(),
+            qd_raw: 0.0,
+            present_current_raw: None,
+        })
+        .unwrap();
     let trip = s.trip.expect("q guard");
     assert_eq!(trip.reason, TripReason::Position);
     assert!((trip.value - 36.0).abs() < 1e-9 && trip.limit == 35.0);
     assert_eq!(s.goal_register(), None, "safe state: no goal current is written");
-    assert!(matches!(joint.step(&Measurement { t: 0.1, q: 2.44, qd_raw: 0.0, present_current_raw: None }), Err(StepError::Tripped(_))));
+    assert!(matches!(
+        joint.step(&Measurement { t: 0.1, q: 2.44, qd_raw: 0.0, present_current_raw: None }),
+        Err(StepError::Tripped(_))
+    ));
     joint.clear_trip();
-    assert!(joint.step(&Measurement { t: 0.2, q: 2.44, qd_raw: 0.0, present_current_raw: None }).is_ok());
+    assert!(joint
+        .step(&Measurement { t: 0.2, q: 2.44, qd_raw: 0.0, present_current_raw: None })
+        .is_ok());
     // Time running backwards is refused.
-    assert!(matches!(joint.step(&Measurement { t: 0.1, q: 2.44, qd_raw: 0.0, present_current_raw: None }), Err(StepError::TimeBackwards { .. })));
+    assert!(matches!(
+        joint.step(&Measurement { t: 0.1, q: 2.44, qd_raw: 0.0, present_current_raw: None }),
+        Err(StepError::TimeBackwards { .. })
+    ));
 }

@@ -3,8 +3,8 @@
 
 mod common;
 use npid::config::{Config, PhiFormName};
-use npid::replay::{replay, replay_with, Log, Report, TimeStamps};
 use npid::rbf::{phi_rotated, RbfParams, MAX_RBF_NODES};
+use npid::replay::{replay, replay_with, Log, Report, TimeStamps};
 
 /// goal_current_raw is printed with 3 decimals.
 const GOAL_PRINT_TOL: f64 = 0.5e-3 + 1e-9;
@@ -14,7 +14,11 @@ const HEADLINE_COLUMNS: usize = 23;
 const PURE_COLUMNS: usize = 16;
 
 fn tol(column: &str) -> f64 {
-    if column == "goal_current_raw" { GOAL_PRINT_TOL } else { 1e-6 }
+    if column == "goal_current_raw" {
+        GOAL_PRINT_TOL
+    } else {
+        1e-6
+    }
 }
 
 /// dev <= tol(column); false for NaN, so a NaN deviation counts as over.
@@ -24,17 +28,30 @@ fn within(column: &str, dev: f64) -> bool {
 
 /// Every compared column within its tolerance; returns the ones that are not, for messages.
 fn over(r: &Report) -> Vec<String> {
-    r.columns.iter().filter(|(c, d)| !within(c, d.max_abs_dev)).map(|(c, d)| format!("{c}: {:.3e} at row {}", d.max_abs_dev, d.row)).collect()
+    r.columns
+        .iter()
+        .filter(|(c, d)| !within(c, d.max_abs_dev))
+        .map(|(c, d)| format!("{c}: {:.3e} at row {}", d.max_abs_dev, d.row))
+        .collect()
 }
 
 fn pure_log() -> Log {
-    let text = std::fs::read_to_string(common::companion("data/best_results/raw/nussbaum_compare_pure_300.csv")).unwrap();
+    let text = std::fs::read_to_string(common::companion(
+        "data/best_results/raw/nussbaum_compare_pure_300.csv",
+    ))
+    .unwrap();
     Log::parse(&text).unwrap()
 }
 
 fn cases() -> [(&'static str, Config, Log, usize, usize); 2] {
     [
-        ("headline", common::config("headline.toml"), common::headline_log(), 1080, HEADLINE_COLUMNS),
+        (
+            "headline",
+            common::config("headline.toml"),
+            common::headline_log(),
+            1080,
+            HEADLINE_COLUMNS,
+        ),
         ("paper-pure", common::config("paper-pure.toml"), pure_log(), 3600, PURE_COLUMNS),
     ]
 }
@@ -44,8 +61,23 @@ fn every_column_within_1e6_without_force() {
     for (name, cfg, log, rows, ncols) in cases() {
         let r = replay(&cfg.to_params(), &log, &[]).unwrap();
         assert_eq!(r.rows, rows, "{name}");
-        assert_eq!(r.columns.len(), ncols, "{name}: {:?}", r.columns.iter().map(|c| c.0).collect::<Vec<_>>());
-        for c in ["kappa_delta", "psi_hat_norm", "zeta", "zeta_dot", "nussbaum_n", "u_cmd", "current_from_u_raw", "goal_current_raw", "psi"] {
+        assert_eq!(
+            r.columns.len(),
+            ncols,
+            "{name}: {:?}",
+            r.columns.iter().map(|c| c.0).collect::<Vec<_>>()
+        );
+        for c in [
+            "kappa_delta",
+            "psi_hat_norm",
+            "zeta",
+            "zeta_dot",
+            "nussbaum_n",
+            "u_cmd",
+            "current_from_u_raw",
+            "goal_current_raw",
+            "psi",
+        ] {
             assert!(r.deviation(c).is_some(), "{name}: {c} not compared");
         }
         assert!(over(&r).is_empty(), "{name}: {:?}", over(&r));
@@ -56,7 +88,12 @@ fn every_column_within_1e6_without_force() {
 #[test]
 fn forced_internals_keep_everything_else_within_1e6() {
     for (name, cfg, log, _, ncols) in cases() {
-        for force in [&["kappa_delta"][..], &["psi_hat_norm"], &["zeta"], &["kappa_delta", "zeta", "psi_hat_norm", "goal_current_raw"]] {
+        for force in [
+            &["kappa_delta"][..],
+            &["psi_hat_norm"],
+            &["zeta"],
+            &["kappa_delta", "zeta", "psi_hat_norm", "goal_current_raw"],
+        ] {
             let force: Vec<String> = force.iter().map(|s| s.to_string()).collect();
             let r = replay(&cfg.to_params(), &log, &force).unwrap();
             for f in &force {
@@ -84,7 +121,13 @@ fn published_zeta_crossings() {
     let r = replay(&params, &pure_log(), &[]).unwrap();
     let m = npid::metrics::RunMetrics::compute(
         &r.samples,
-        &npid::metrics::MetricsContext { max_control: 0.0632, max_current_raw: 39.0, frequency_hz: Some(0.05), step_start_sec: None, tail_sec: 0.0 },
+        &npid::metrics::MetricsContext {
+            max_control: 0.0632,
+            max_current_raw: 39.0,
+            frequency_hz: Some(0.05),
+            step_start_sec: None,
+            tail_sec: 0.0,
+        },
     );
     assert!((m.cross["z=1.0"].unwrap() - 40.791764).abs() < 1e-5, "{:?}", m.cross);
     assert!((m.cross["z=1.2"].unwrap() - 104.750126).abs() < 1e-5, "{:?}", m.cross);
@@ -113,7 +156,12 @@ fn a_wrong_parameter_is_detected() {
         // FINDINGS.md: width x1.0001 misses kappa by 3e-5, 1.46 by 7e-4, centres +-3.0 by 5.7e-3.
         ("rbf_width x1.0001", |c| c.npid.rbf_width *= 1.0001, "kappa_delta", 1e-5),
         ("rbf_width 1.46", |c| c.npid.rbf_width = 1.46, "kappa_delta", 1e-4),
-        ("centres +-3.0", |c| (c.npid.rbf_center_min, c.npid.rbf_center_max) = (-3.0, 3.0), "kappa_delta", 1e-3),
+        (
+            "centres +-3.0",
+            |c| (c.npid.rbf_center_min, c.npid.rbf_center_max) = (-3.0, 3.0),
+            "kappa_delta",
+            1e-3,
+        ),
         ("rbf_nodes 10", |c| c.npid.rbf_nodes = 10, "kappa_delta", 1e-3),
         ("part A regressor", |c| c.npid.phi_form = PhiFormName::PaperA, "kappa_delta", 1e-3),
         ("alpha x1.001", |c| c.npid.alpha *= 1.001, "kappa_delta", 1e-5),
@@ -138,10 +186,22 @@ fn cases_for(names: &[&str]) -> Vec<(&'static str, Config, Log, usize, usize)> {
 /// abs deviation of (kappa_delta, psi_hat_norm).
 fn nn_term_from_log(cfg: &Config, log: &Log, rotation: usize) -> (f64, f64) {
     let n = &cfg.npid;
-    let rbf = RbfParams { rbf_nodes: n.rbf_nodes, rbf_width: n.rbf_width, rbf_center_min: n.rbf_center_min, rbf_center_max: n.rbf_center_max };
+    let rbf = RbfParams {
+        rbf_nodes: n.rbf_nodes,
+        rbf_width: n.rbf_width,
+        rbf_center_min: n.rbf_center_min,
+        rbf_center_max: n.rbf_center_max,
+    };
     let col = |name: &str| log.index(name).unwrap();
-    let (ie, ied, iqr, ipsi, iu, ik, inorm) =
-        (col("e_rad"), col("e_dot_rad_s"), col("q_ref_rad"), col("psi"), col("u_cmd"), col("kappa_delta"), col("psi_hat_norm"));
+    let (ie, ied, iqr, ipsi, iu, ik, inorm) = (
+        col("e_rad"),
+        col("e_dot_rad_s"),
+        col("q_ref_rad"),
+        col("psi"),
+        col("u_cmd"),
+        col("kappa_delta"),
+        col("psi_hat_norm"),
+    );
     let dt = 1.0 / cfg.run.rate;
     let mut w = [0.0; MAX_RBF_NODES];
     let mut buf = [0.0; MAX_RBF_NODES];
@@ -185,7 +245,8 @@ fn printed_time_stamps_explain_the_residual() {
     // t within its print precision by default.
     for (name, cfg, log, _, _) in cases() {
         let r = replay_with(&cfg.to_params(), &log, &[], TimeStamps::Logged).unwrap();
-        let mut bad: Vec<&str> = r.columns.iter().filter(|(c, d)| !within(c, d.max_abs_dev)).map(|(c, _)| *c).collect();
+        let mut bad: Vec<&str> =
+            r.columns.iter().filter(|(c, d)| !within(c, d.max_abs_dev)).map(|(c, _)| *c).collect();
         bad.sort();
         assert_eq!(bad, ["current_from_u_raw", "goal_current_raw", "psi_dot"], "{name}");
         assert!(r.deviation("q_ref_rad").unwrap().max_abs_dev < 1e-7);
@@ -207,7 +268,9 @@ fn malformed_logs_name_the_row() {
     use npid::replay::{Log, LogError};
     let bad = "t,q_meas_rad,qd_meas_rad_s\n0,1,0\n0.04,1,zz\n";
     match Log::parse(bad) {
-        Err(LogError::NotANumber { row, column, .. }) => assert_eq!((row, column.as_str()), (1, "qd_meas_rad_s")),
+        Err(LogError::NotANumber { row, column, .. }) => {
+            assert_eq!((row, column.as_str()), (1, "qd_meas_rad_s"))
+        }
         other => panic!("{other:?}"),
     }
     let short = "t,q_meas_rad,qd_meas_rad_s\n0,1,0\n0.04,1\n";

@@ -34,7 +34,11 @@ fn main() {
     let fresh: u8 = a.or("--fresh-node", 1);
     let services = Services::new(&prefix).expect("--prefix");
     let name = format!("bench-churn-{}", std::process::id());
-    let mut kept = if fresh == 0 { Some(Client::new(&services, ipc::node::<ipc::Ipc>(&name).expect("node"))) } else { None };
+    let mut kept = if fresh == 0 {
+        Some(Client::new(&services, ipc::node::<ipc::Ipc>(&name).expect("node")))
+    } else {
+        None
+    };
     for sig in [libc::SIGTERM, libc::SIGINT] {
         // SAFETY: the handler only stores to an atomic.
         unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
@@ -83,5 +87,7 @@ fn main() {
             std::thread::sleep(d);
         }
     }
-    println!("RESULT mode=churn attaches={attaches} errors={errors} rate_hz={rate} fresh_node={fresh}");
+    println!(
+        "RESULT mode=churn attaches={attaches} errors={errors} rate_hz={rate} fresh_node={fresh}"
+    );
 }

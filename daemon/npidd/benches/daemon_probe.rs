@@ -44,7 +44,16 @@ fn median(mut v: Vec<i64>) -> i64 {
 }
 
 fn main() {
-    let a = common::Args::parse(&["--prefix", "--joint", "--interval-us", "--seconds", "--warmup", "--poll-us", "--mode", "--wait-s"]);
+    let a = common::Args::parse(&[
+        "--prefix",
+        "--joint",
+        "--interval-us",
+        "--seconds",
+        "--warmup",
+        "--poll-us",
+        "--mode",
+        "--wait-s",
+    ]);
     let prefix = a.get("--prefix").expect("--prefix").to_string();
     let joint = a.string("--joint", "wrist");
     let interval_us: u64 = a.or("--interval-us", 1000);
@@ -55,7 +64,8 @@ fn main() {
     let wait = Duration::from_secs_f64(a.or("--wait-s", 60.0));
 
     let services = Services::new(&prefix).expect("--prefix");
-    let node = ipc::node::<ipc::Ipc>(&format!("bench-probe-{}", std::process::id())).expect("iceoryx2 node");
+    let node = ipc::node::<ipc::Ipc>(&format!("bench-probe-{}", std::process::id()))
+        .expect("iceoryx2 node");
     let client = Client::new(&services, node);
     let start = Instant::now();
     // The daemon creates its services one after the other: wait for both.
@@ -85,7 +95,9 @@ fn main() {
         match running_since {
             Some(t0) if t0.elapsed().as_secs_f64() >= warmup => break,
             None if start.elapsed() > wait => {
-                eprintln!("daemon_probe: the joint {joint} under {prefix} never reported `running`");
+                eprintln!(
+                    "daemon_probe: the joint {joint} under {prefix} never reported `running`"
+                );
                 std::process::exit(1);
             }
             _ => std::thread::sleep(Duration::from_millis(5)),
@@ -120,7 +132,9 @@ fn main() {
             let lateness = s.wake_lateness_ns.max(0) as u64;
             let deadline = s.t_mono_ns.saturating_sub(lateness);
             match prev_end {
-                Some(e) if prev_seq == Some(s.seq.wrapping_sub(1)) && e >= deadline => late_by_work += 1,
+                Some(e) if prev_seq == Some(s.seq.wrapping_sub(1)) && e >= deadline => {
+                    late_by_work += 1
+                }
                 Some(_) if prev_seq == Some(s.seq.wrapping_sub(1)) => sched.record(lateness),
                 _ => {}
             }
@@ -147,7 +161,9 @@ fn main() {
     let first = baseline.or_else(|| windows.first().copied());
     let last = windows.last().copied();
     let (d_overruns, d_cycles) = match (first, last) {
-        (Some(f), Some(l)) => (l.overruns.saturating_sub(f.overruns), l.cycles.saturating_sub(f.cycles)),
+        (Some(f), Some(l)) => {
+            (l.overruns.saturating_sub(f.overruns), l.cycles.saturating_sub(f.cycles))
+        }
         _ => (0, 0),
     };
     let mut extra = vec![kv("period_us", interval_us)];
@@ -162,10 +178,22 @@ fn main() {
         kv("seq_lost", lost),
         kv("not_running", not_running),
         kv("timing_windows", windows.len()),
-        kv("timing_p99_med_us", us(median(windows.iter().map(|t| t.lateness_p99_ns).collect()).max(0) as u64)),
-        kv("timing_p999_med_us", us(median(windows.iter().map(|t| t.lateness_p999_ns).collect()).max(0) as u64)),
-        kv("timing_max_us", us(windows.iter().map(|t| t.lateness_max_ns).max().unwrap_or(0).max(0) as u64)),
-        kv("timing_bus_p99_med_us", us(median(windows.iter().map(|t| t.bus_p99_ns as i64).collect()).max(0) as u64)),
+        kv(
+            "timing_p99_med_us",
+            us(median(windows.iter().map(|t| t.lateness_p99_ns).collect()).max(0) as u64),
+        ),
+        kv(
+            "timing_p999_med_us",
+            us(median(windows.iter().map(|t| t.lateness_p999_ns).collect()).max(0) as u64),
+        ),
+        kv(
+            "timing_max_us",
+            us(windows.iter().map(|t| t.lateness_max_ns).max().unwrap_or(0).max(0) as u64),
+        ),
+        kv(
+            "timing_bus_p99_med_us",
+            us(median(windows.iter().map(|t| t.bus_p99_ns as i64).collect()).max(0) as u64),
+        ),
         kv("timing_overruns", d_overruns),
         kv("timing_cycles", d_cycles),
     ]);

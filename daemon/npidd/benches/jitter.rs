@@ -88,7 +88,11 @@ fn run_rt(a: &Args, n: u64) -> (CycleStats, thread::Applied, u64) {
         let mut period = Period::new(interval).unwrap();
         loop {
             let tick = period.wait_next();
-            state_tx.push(State { seq: tick.k, lateness_ns: tick.lateness_ns, payload: [tick.k as f64; 16] });
+            state_tx.push(State {
+                seq: tick.k,
+                lateness_ns: tick.lateness_ns,
+                payload: [tick.k as f64; 16],
+            });
             let cycle_ns = period.now().saturating_sub(tick.woke);
             rec.record(CycleSample::from_tick(&tick, cycle_ns, 0));
             if tick.k % publish_every == 0 {
@@ -156,7 +160,10 @@ fn main() {
         kv("policy", &applied.policy),
         kv("priority", applied.priority),
         kv("memory_locked", applied.memory_locked),
-        kv("cpu_dma_latency_us", applied.cpu_dma_latency_us.map_or("none".to_string(), |v| v.to_string())),
+        kv(
+            "cpu_dma_latency_us",
+            applied.cpu_dma_latency_us.map_or("none".to_string(), |v| v.to_string()),
+        ),
         kv("cpus", format!("{:?}", applied.cpus)),
         kv("warnings", applied.warnings.len()),
     ];

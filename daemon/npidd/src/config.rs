@@ -94,7 +94,12 @@ fn default_overruns() -> u32 {
 
 impl Default for LoopSection {
     fn default() -> Self {
-        LoopSection { rate_hz: None, rt_priority: default_priority(), cpu: None, max_consecutive_overruns: default_overruns() }
+        LoopSection {
+            rate_hz: None,
+            rt_priority: default_priority(),
+            cpu: None,
+            max_consecutive_overruns: default_overruns(),
+        }
     }
 }
 
@@ -218,37 +223,68 @@ pub struct DaemonConfig {
 impl DaemonConfig {
     pub fn load(path: &Path) -> Result<DaemonConfig, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { file: file.clone(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::Io { file: file.clone(), message: e.to_string() })?;
         Self::parse(&text, path)
     }
 
     pub fn parse(text: &str, path: &Path) -> Result<DaemonConfig, ConfigError> {
         let file = path.display().to_string();
-        let f: File = toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.clone(), message: e.to_string() })?;
+        let f: File = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { file: file.clone(), message: e.to_string() })?;
         let dir = path.parent().unwrap_or(Path::new("."));
-        let range = |key: &str, value: String, range: &str| ConfigError::OutOfRange { file: file.clone(), key: key.into(), value, range: range.into() };
-        let invalid = |key: &str, message: String| ConfigError::Invalid { file: file.clone(), key: key.into(), message };
+        let range = |key: &str, value: String, range: &str| ConfigError::OutOfRange {
+            file: file.clone(),
+            key: key.into(),
+            value,
+            range: range.into(),
+        };
+        let invalid = |key: &str, message: String| ConfigError::Invalid {
+            file: file.clone(),
+            key: key.into(),
+            message,
+        };
 
         if dynamixel::control_table::code_from_baud(f.bus.baud).is_none() {
-            return Err(range("bus.baud", f.bus.baud.to_string(), "one of 9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000, 4500000"));
+            return Err(range(
+                "bus.baud",
+                f.bus.baud.to_string(),
+                "one of 9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000, 4500000",
+            ));
         }
         if f.bus.return_delay > 254 {
             return Err(range("bus.return_delay", f.bus.return_delay.to_string(), "[0, 254]"));
         }
         if f.bus.bus_watchdog > 127 {
-            return Err(range("bus.bus_watchdog", f.bus.bus_watchdog.to_string(), "[0, 127] (20 ms units)"));
+            return Err(range(
+                "bus.bus_watchdog",
+                f.bus.bus_watchdog.to_string(),
+                "[0, 127] (20 ms units)",
+            ));
         }
         if !(f.bus.reply_margin_ms.is_finite() && (0.1..=1000.0).contains(&f.bus.reply_margin_ms)) {
-            return Err(range("bus.reply_margin_ms", f.bus.reply_margin_ms.to_string(), "[0.1, 1000]"));
+            return Err(range(
+                "bus.reply_margin_ms",
+                f.bus.reply_margin_ms.to_string(),
+                "[0.1, 1000]",
+            ));
         }
         if !(1..=1000).contains(&f.bus.max_consecutive_errors) {
-            return Err(range("bus.max_consecutive_errors", f.bus.max_consecutive_errors.to_string(), "[1, 1000]"));
+            return Err(range(
+                "bus.max_consecutive_errors",
+                f.bus.max_consecutive_errors.to_string(),
+                "[1, 1000]",
+            ));
         }
         if !(1..=99).contains(&f.loop_.rt_priority) {
             return Err(range("loop.rt_priority", f.loop_.rt_priority.to_string(), "[1, 99]"));
         }
         if !(1..=10_000).contains(&f.loop_.max_consecutive_overruns) {
-            return Err(range("loop.max_consecutive_overruns", f.loop_.max_consecutive_overruns.to_string(), "[1, 10000]"));
+            return Err(range(
+                "loop.max_consecutive_overruns",
+                f.loop_.max_consecutive_overruns.to_string(),
+                "[1, 10000]",
+            ));
         }
         if let Some(r) = f.loop_.rate_hz {
             if !(r.is_finite() && r > 0.0 && r <= 2000.0) {
@@ -256,8 +292,14 @@ impl DaemonConfig {
             }
         }
         let p = &f.ipc.prefix;
-        if p.is_empty() || p.len() > 64 || !p.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
-            return Err(invalid("ipc.prefix", format!("`{p}`: 1..=64 characters of A-Z a-z 0-9 - _ .")));
+        if p.is_empty()
+            || p.len() > 64
+            || !p.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+        {
+            return Err(invalid(
+                "ipc.prefix",
+                format!("`{p}`: 1..=64 characters of A-Z a-z 0-9 - _ ."),
+            ));
         }
         if f.joint.is_empty() {
             return Err(invalid("joint", "no [[joint]] table".into()));
@@ -265,27 +307,52 @@ impl DaemonConfig {
         let mut joints = Vec::new();
         for (k, j) in f.joint.iter().enumerate() {
             let key = |s: &str| format!("joint[{k}].{s}");
-            if j.name.is_empty() || !j.name.chars().all(|c| c.is_ascii_alphanumeric() || "-_".contains(c)) {
-                return Err(invalid(&key("name"), format!("`{}`: letters, digits, - and _ only", j.name)));
+            if j.name.is_empty()
+                || !j.name.chars().all(|c| c.is_ascii_alphanumeric() || "-_".contains(c))
+            {
+                return Err(invalid(
+                    &key("name"),
+                    format!("`{}`: letters, digits, - and _ only", j.name),
+                ));
             }
             if j.id > 252 {
                 return Err(range(&key("id"), j.id.to_string(), "[0, 252]"));
             }
             if f.joint[..k].iter().any(|o| o.id == j.id || o.name == j.name) {
-                return Err(invalid(&key("id"), format!("joint `{}` (ID {}) is configured twice", j.name, j.id)));
+                return Err(invalid(
+                    &key("id"),
+                    format!("joint `{}` (ID {}) is configured twice", j.name, j.id),
+                ));
             }
             if !(j.temperature_max_c.is_finite() && (20.0..=100.0).contains(&j.temperature_max_c)) {
-                return Err(range(&key("temperature_max_c"), j.temperature_max_c.to_string(), "[20, 100]"));
+                return Err(range(
+                    &key("temperature_max_c"),
+                    j.temperature_max_c.to_string(),
+                    "[20, 100]",
+                ));
             }
             if !(j.voltage_min_v.is_finite() && (0.0..=30.0).contains(&j.voltage_min_v)) {
                 return Err(range(&key("voltage_min_v"), j.voltage_min_v.to_string(), "[0, 30]"));
             }
-            if !(j.voltage_max_v.is_finite() && j.voltage_max_v > j.voltage_min_v && j.voltage_max_v <= 30.0) {
-                return Err(range(&key("voltage_max_v"), j.voltage_max_v.to_string(), "(voltage_min_v, 30]"));
+            if !(j.voltage_max_v.is_finite()
+                && j.voltage_max_v > j.voltage_min_v
+                && j.voltage_max_v <= 30.0)
+            {
+                return Err(range(
+                    &key("voltage_max_v"),
+                    j.voltage_max_v.to_string(),
+                    "(voltage_min_v, 30]",
+                ));
             }
-            let model = Model::from_name(&j.model).ok_or_else(|| invalid(&key("model"), format!("`{}`: one of XM430-W350, XM430-W210, XH430-W350, XH430-W210", j.model)))?;
+            let model = Model::from_name(&j.model).ok_or_else(|| {
+                invalid(
+                    &key("model"),
+                    format!("`{}`: one of XM430-W350, XM430-W210, XH430-W350, XH430-W210", j.model),
+                )
+            })?;
             let controller_path = dir.join(&j.controller);
-            let mut controller = load_with_overrides(&controller_path, &j.overrides, f.loop_.rate_hz)?;
+            let mut controller =
+                load_with_overrides(&controller_path, &j.overrides, f.loop_.rate_hz)?;
             if let Some(r) = f.loop_.rate_hz {
                 controller.run.rate = r;
             }
@@ -310,7 +377,10 @@ impl DaemonConfig {
             return Err(range(
                 "bus.bus_watchdog",
                 f.bus.bus_watchdog.to_string(),
-                &format!("0 (off) or >= {} (20 ms units: at least two periods of {rate_hz} Hz)", (2.0 / rate_hz / 0.020).ceil()),
+                &format!(
+                    "0 (off) or >= {} (20 ms units: at least two periods of {rate_hz} Hz)",
+                    (2.0 / rate_hz / 0.020).ceil()
+                ),
             ));
         }
         if let Some(j) = joints.iter().find(|j| j.controller.run.rate != rate_hz) {
@@ -333,13 +403,19 @@ impl DaemonConfig {
 
 /// Reads a controller config, merges `overrides` (tables merge key by key, values replace), and
 /// validates the result with the controller's own checks.
-fn load_with_overrides(path: &Path, overrides: &toml::Table, rate: Option<f64>) -> Result<ControllerConfig, ConfigError> {
+fn load_with_overrides(
+    path: &Path,
+    overrides: &toml::Table,
+    rate: Option<f64>,
+) -> Result<ControllerConfig, ConfigError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { file: file.clone(), message: e.to_string() })?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| ConfigError::Io { file: file.clone(), message: e.to_string() })?;
     if overrides.is_empty() && rate.is_none() {
         return Ok(ControllerConfig::from_toml_str(&text, &file)?);
     }
-    let mut base: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Parse { file: file.clone(), message: e.to_string() })?;
+    let mut base: toml::Table = toml::from_str(&text)
+        .map_err(|e| ConfigError::Parse { file: file.clone(), message: e.to_string() })?;
     merge(&mut base, overrides);
     if let Some(r) = rate {
         let run = base.entry("run").or_insert_with(|| toml::Value::Table(Default::default()));
@@ -404,7 +480,9 @@ controller = "headline.toml"
 
     #[test]
     fn unknown_keys_and_bad_values_name_the_key() {
-        let e = parse(&BASE.replace("baud = 1000000", "baud = 1000000\nbaudrate = 3")).unwrap_err().to_string();
+        let e = parse(&BASE.replace("baud = 1000000", "baud = 1000000\nbaudrate = 3"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("baudrate"), "{e}");
         let e = parse(&BASE.replace("1000000", "12345")).unwrap_err().to_string();
         assert!(e.contains("bus.baud") && e.contains("12345"), "{e}");
@@ -420,7 +498,9 @@ controller = "headline.toml"
 
     #[test]
     fn a_watchdog_shorter_than_two_periods_is_refused() {
-        let e = parse(&BASE.replace("baud = 1000000", "baud = 1000000\nbus_watchdog = 2")).unwrap_err().to_string();
+        let e = parse(&BASE.replace("baud = 1000000", "baud = 1000000\nbus_watchdog = 2"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("bus.bus_watchdog") && e.contains("two periods"), "{e}");
         parse(&BASE.replace("baud = 1000000", "baud = 1000000\nbus_watchdog = 0")).unwrap();
         parse(&BASE.replace("baud = 1000000", "baud = 1000000\nbus_watchdog = 5")).unwrap();
@@ -428,11 +508,16 @@ controller = "headline.toml"
 
     #[test]
     fn overrides_are_validated_by_the_controller_checks() {
-        let ok = parse(&format!("{BASE}[joint.overrides]\nnpid = {{ max_control = 0.05 }}\n")).unwrap();
+        let ok =
+            parse(&format!("{BASE}[joint.overrides]\nnpid = {{ max_control = 0.05 }}\n")).unwrap();
         assert_eq!(ok.joints[0].controller.npid.max_control, 0.05);
-        let e = parse(&format!("{BASE}[joint.overrides]\nnpid = {{ max_control = -1.0 }}\n")).unwrap_err().to_string();
+        let e = parse(&format!("{BASE}[joint.overrides]\nnpid = {{ max_control = -1.0 }}\n"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("npid.max_control"), "{e}");
-        let e = parse(&format!("{BASE}[joint.overrides]\nnpid = {{ no_such_key = 1.0 }}\n")).unwrap_err().to_string();
+        let e = parse(&format!("{BASE}[joint.overrides]\nnpid = {{ no_such_key = 1.0 }}\n"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("no_such_key"), "{e}");
     }
 }

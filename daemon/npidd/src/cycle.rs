@@ -106,7 +106,12 @@ pub struct Cycle<T> {
 }
 
 impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
-    pub fn new(master: Master<T>, joints: Vec<JointSlot>, fast_read: bool, max_consecutive_errors: u32) -> Self {
+    pub fn new(
+        master: Master<T>,
+        joints: Vec<JointSlot>,
+        fast_read: bool,
+        max_consecutive_errors: u32,
+    ) -> Self {
         let ids: Vec<u8> = joints.iter().map(|j| j.id).collect();
         let n = ids.len();
         Cycle {
@@ -135,20 +140,28 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
         let mut used_fast = false;
         let result = if self.fast_read && self.ids.len() > 1 {
             used_fast = true;
-            let r = self.master.fast_sync_read(PRESENT_BLOCK.0, PRESENT_BLOCK.1, &self.ids, &mut self.read_buf).await;
+            let r = self
+                .master
+                .fast_sync_read(PRESENT_BLOCK.0, PRESENT_BLOCK.1, &self.ids, &mut self.read_buf)
+                .await;
             if r.is_err() {
                 // A missing or slow device spoils the combined reply: fall back this cycle.
                 used_fast = false;
-                self.master.sync_read(PRESENT_BLOCK.0, PRESENT_BLOCK.1, &self.ids, &mut self.read_buf).await
+                self.master
+                    .sync_read(PRESENT_BLOCK.0, PRESENT_BLOCK.1, &self.ids, &mut self.read_buf)
+                    .await
             } else {
                 r
             }
         } else {
-            self.master.sync_read(PRESENT_BLOCK.0, PRESENT_BLOCK.1, &self.ids, &mut self.read_buf).await
+            self.master
+                .sync_read(PRESENT_BLOCK.0, PRESENT_BLOCK.1, &self.ids, &mut self.read_buf)
+                .await
         };
         if let Ok(alerts) = &result {
             for (i, j) in self.joints.iter_mut().enumerate() {
-                let block: &[u8; 10] = self.read_buf[i * 10..i * 10 + 10].try_into().expect("10-byte chunks");
+                let block: &[u8; 10] =
+                    self.read_buf[i * 10..i * 10 + 10].try_into().expect("10-byte chunks");
                 j.present = PresentBlock::decode(block);
                 j.alert = alerts.get(i);
             }
@@ -194,16 +207,26 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
     pub fn step(&mut self, t: f64) {
         for j in self.joints.iter_mut().filter(|j| j.running && j.fault.is_none()) {
             if j.alert {
-                j.fault = Some(Fault::DeviceAlert { hardware_error_status: j.health.hardware_error_status });
+                j.fault = Some(Fault::DeviceAlert {
+                    hardware_error_status: j.health.hardware_error_status,
+                });
                 continue;
             }
-            let m = Measurement { t, q: j.present.position_rad(), qd_raw: j.present.velocity_rad_s(), present_current_raw: Some(j.present.current as f64) };
+            let m = Measurement {
+                t,
+                q: j.present.position_rad(),
+                qd_raw: j.present.velocity_rad_s(),
+                present_current_raw: Some(j.present.current as f64),
+            };
             match j.controller.step(&m) {
                 Ok(s) => {
                     j.sample = s;
                     match s.trip {
                         Some(trip) => j.fault = Some(Fault::Guard(trip)),
-                        None => j.goal_register = s.current.register().clamp(i16::MIN as i32, i16::MAX as i32) as i16,
+                        None => {
+                            j.goal_register =
+                                s.current.register().clamp(i16::MIN as i32, i16::MAX as i32) as i16
+                        }
                     }
                 }
                 Err(StepError::Tripped(trip)) => j.fault = Some(Fault::Guard(trip)),
@@ -218,9 +241,12 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
         let n = self.ids.len();
         let mut buf = [0u8; 3 * 16];
         let len = 3 * n.min(16);
-        self.master.sync_read(addr::PRESENT_INPUT_VOLTAGE, 3, &self.ids[..n.min(16)], &mut buf[..len]).await?;
+        self.master
+            .sync_read(addr::PRESENT_INPUT_VOLTAGE, 3, &self.ids[..n.min(16)], &mut buf[..len])
+            .await?;
         for (k, j) in self.joints.iter_mut().enumerate().take(16) {
-            j.health.input_voltage_v = u16::from_le_bytes([buf[3 * k], buf[3 * k + 1]]) as f64 * dynamixel::units::VOLTAGE_V_PER_LSB;
+            j.health.input_voltage_v = u16::from_le_bytes([buf[3 * k], buf[3 * k + 1]]) as f64
+                * dynamixel::units::VOLTAGE_V_PER_LSB;
             j.health.temperature_c = buf[3 * k + 2] as f64;
             j.health.valid = true;
         }
@@ -228,7 +254,9 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
         // a refused write: check the watchdog here.
         if !self.ack_writes || n > 1 {
             let mut wd = [0u8; 16];
-            self.master.sync_read(addr::BUS_WATCHDOG, 1, &self.ids[..n.min(16)], &mut wd[..n.min(16)]).await?;
+            self.master
+                .sync_read(addr::BUS_WATCHDOG, 1, &self.ids[..n.min(16)], &mut wd[..n.min(16)])
+                .await?;
             for (k, j) in self.joints.iter_mut().enumerate().take(16) {
                 j.health.watchdog_expired = wd[k] == 0xFF;
             }
@@ -236,7 +264,8 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
         for k in 0..self.joints.len() {
             if self.joints[k].alert {
                 let id = self.joints[k].id;
-                self.joints[k].health.hardware_error_status = self.master.read_u8(id, addr::HARDWARE_ERROR_STATUS).await?.data;
+                self.joints[k].health.hardware_error_status =
+                    self.master.read_u8(id, addr::HARDWARE_ERROR_STATUS).await?.data;
             }
         }
         Ok(())
@@ -253,8 +282,16 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
         }
         let r = match n {
             0 => Ok(()),
-            1 if self.ack_writes => self.master.write(self.ids[0], addr::GOAL_CURRENT, &self.write_buf[..2]).await.map(|_| ()),
-            _ => self.master.sync_write(addr::GOAL_CURRENT, 2, &self.ids[..n], &self.write_buf[..2 * n]).await,
+            1 if self.ack_writes => self
+                .master
+                .write(self.ids[0], addr::GOAL_CURRENT, &self.write_buf[..2])
+                .await
+                .map(|_| ()),
+            _ => {
+                self.master
+                    .sync_write(addr::GOAL_CURRENT, 2, &self.ids[..n], &self.write_buf[..2 * n])
+                    .await
+            }
         };
         if let Err(e) = &r {
             self.last_error = Some(describe(e));
@@ -270,7 +307,10 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
 /// Kind, device error number and ID of a bus error, without allocating.
 fn describe(e: &BusError) -> (dynamixel::ErrorKind, Option<dynamixel::ErrorNumber>, u8) {
     let id = match e {
-        BusError::Timeout { id, .. } | BusError::Device { id, .. } | BusError::ReplyLength { id, .. } | BusError::NotStatus { id, .. } => *id,
+        BusError::Timeout { id, .. }
+        | BusError::Device { id, .. }
+        | BusError::ReplyLength { id, .. }
+        | BusError::NotStatus { id, .. } => *id,
         BusError::UnexpectedId { received, .. } => *received,
         _ => 0xFF,
     };

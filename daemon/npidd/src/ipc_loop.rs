@@ -8,7 +8,10 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use ipc::{ControlKind, ControlResponse, Event, EventKind, ParamKey, RefusalReason, RunState, Services, Timing};
+use ipc::{
+    ControlKind, ControlResponse, Event, EventKind, ParamKey, RefusalReason, RunState, Services,
+    Timing,
+};
 use npid::config::Config;
 
 use crate::messages::{RtCommand, SetpointMsg, StateMsg};
@@ -20,7 +23,13 @@ use crate::rt::stats::StatsReader;
 use crate::rt_loop::Health;
 use crate::trip_file::{PersistedTrip, TripFile};
 
-type ActiveRequest = ipc::iceoryx2::active_request::ActiveRequest<ipc::Ipc, ipc::ControlRequest, (), ControlResponse, ()>;
+type ActiveRequest = ipc::iceoryx2::active_request::ActiveRequest<
+    ipc::Ipc,
+    ipc::ControlRequest,
+    (),
+    ControlResponse,
+    (),
+>;
 
 pub struct IpcPorts {
     pub state_rx: ring::Consumer<StateMsg>,
@@ -48,10 +57,12 @@ const COMMAND_TIMEOUT: Duration = Duration::from_secs(300);
 
 /// Opens the services; the error text says why (e.g. another daemon on the prefix).
 pub fn open(setup: &IpcSetup) -> Result<ipc::Daemon, String> {
-    let services = Services::new(&setup.prefix).map_err(|e| format!("ipc prefix `{}`: {e}", setup.prefix))?;
+    let services =
+        Services::new(&setup.prefix).map_err(|e| format!("ipc prefix `{}`: {e}", setup.prefix))?;
     let node = ipc::node::<ipc::Ipc>("npidd").map_err(|e| format!("iceoryx2 node: {e}"))?;
     let names: Vec<&str> = setup.joints.iter().map(String::as_str).collect();
-    ipc::Daemon::open(&services, node, &names).map_err(|e| format!("iceoryx2 services under `{}`: {e}", setup.prefix))
+    ipc::Daemon::open(&services, node, &names)
+        .map_err(|e| format!("iceoryx2 services under `{}`: {e}", setup.prefix))
 }
 
 pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
@@ -89,11 +100,14 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
             let value = f64::from_bits(h.trip_value_bits.load(Ordering::Relaxed));
             let t = PersistedTrip {
                 joint: setup.joints.get(joint as usize).cloned().unwrap_or_else(|| "all".into()),
-                reason: ipc::TripReason::try_from(h.trip_reason.load(Ordering::Relaxed)).map_or("unknown".into(), |r| r.name().to_string()),
+                reason: ipc::TripReason::try_from(h.trip_reason.load(Ordering::Relaxed))
+                    .map_or("unknown".into(), |r| r.name().to_string()),
                 value: value.is_finite().then_some(value),
                 limit: None,
                 run_id: h.trip_run_id.load(Ordering::Relaxed),
-                at_unix_s: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64()),
+                at_unix_s: std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0.0, |d| d.as_secs_f64()),
             };
             if let Err(err) = setup.trip_file.store(&t) {
                 tracing::error!("cannot persist the trip to {:?}: {err}", setup.trip_file.path());
@@ -114,7 +128,8 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
             }
         }
         let now = Instant::now();
-        let state_now = RunState::try_from(p.health.run_state.load(Ordering::Relaxed)).unwrap_or(RunState::Idle);
+        let state_now = RunState::try_from(p.health.run_state.load(Ordering::Relaxed))
+            .unwrap_or(RunState::Idle);
         pending.retain(|(_, client_id, since, active)| {
             if now.duration_since(*since) > COMMAND_TIMEOUT {
                 let _ = active.send_copy(ControlResponse::refused(*client_id, RefusalReason::Busy, state_now, "no answer yet: the outcome is unknown, the command may still run; check the status"));
@@ -126,18 +141,24 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
         // New requests.
         while let Ok(Some(active)) = daemon.control.receive() {
             let req = *active.payload();
-            let state = RunState::try_from(p.health.run_state.load(Ordering::Relaxed)).unwrap_or(RunState::Idle);
+            let state = RunState::try_from(p.health.run_state.load(Ordering::Relaxed))
+                .unwrap_or(RunState::Idle);
             // The client's request_id is echoed; internally a unique id matches replies.
             let id = next_internal_id;
             next_internal_id += 1;
-            let refuse = |reason: RefusalReason, detail: &str| ControlResponse::refused(req.request_id, reason, state, detail);
+            let refuse = |reason: RefusalReason, detail: &str| {
+                ControlResponse::refused(req.request_id, reason, state, detail)
+            };
             if rt_done {
                 let _ = active.send_copy(refuse(RefusalReason::BusDown, "the daemon is stopping"));
                 continue;
             }
             let cmd = match req.kind() {
                 Err(k) => {
-                    let _ = active.send_copy(refuse(RefusalReason::BadRequest, &format!("control kind {k} is undefined")));
+                    let _ = active.send_copy(refuse(
+                        RefusalReason::BadRequest,
+                        &format!("control kind {k} is undefined"),
+                    ));
                     continue;
                 }
                 Ok(ControlKind::Status) => RtCommand::Status { request_id: id },
@@ -162,18 +183,21 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
                     let _ = active.send_copy(resp);
                     continue;
                 }
-                Ok(ControlKind::StartRun) => match plan::plan_for(&setup.configs, &setup.files, &req) {
-                    Ok(plan) => RtCommand::Start { request_id: id, plan: Box::new(plan) },
-                    Err(e) => {
-                        let _ = active.send_copy(refuse(e.reason, &e.detail));
-                        continue;
+                Ok(ControlKind::StartRun) => {
+                    match plan::plan_for(&setup.configs, &setup.files, &req) {
+                        Ok(plan) => RtCommand::Start { request_id: id, plan: Box::new(plan) },
+                        Err(e) => {
+                            let _ = active.send_copy(refuse(e.reason, &e.detail));
+                            continue;
+                        }
                     }
-                },
+                }
             };
             match p.cmd_tx.push(cmd) {
                 Ok(()) => pending.push((id, req.request_id, Instant::now(), active)),
                 Err(_) => {
-                    let _ = active.send_copy(refuse(RefusalReason::Busy, "too many commands in flight"));
+                    let _ = active
+                        .send_copy(refuse(RefusalReason::Busy, "too many commands in flight"));
                 }
             }
         }
@@ -240,7 +264,9 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
 fn set_params(setup: &mut IpcSetup, req: &ipc::ControlRequest) -> Result<(), plan::Refusal> {
     let mut params = Vec::new();
     for p in req.params() {
-        let k = ParamKey::try_from(p.key).map_err(|k| plan::Refusal::new(RefusalReason::UnknownKey, format!("parameter key {k} is undefined")))?;
+        let k = ParamKey::try_from(p.key).map_err(|k| {
+            plan::Refusal::new(RefusalReason::UnknownKey, format!("parameter key {k} is undefined"))
+        })?;
         params.push((k, p.value));
     }
     if params.is_empty() {
@@ -251,7 +277,10 @@ fn set_params(setup: &mut IpcSetup, req: &ipc::ControlRequest) -> Result<(), pla
     } else if (req.joint as usize) < setup.configs.len() {
         vec![req.joint as usize]
     } else {
-        return Err(plan::Refusal::new(RefusalReason::UnknownJoint, format!("joint index {} (the daemon has {})", req.joint, setup.configs.len())));
+        return Err(plan::Refusal::new(
+            RefusalReason::UnknownJoint,
+            format!("joint index {} (the daemon has {})", req.joint, setup.configs.len()),
+        ));
     };
     // All or nothing.
     let mut updated = Vec::new();

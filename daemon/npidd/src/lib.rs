@@ -13,10 +13,10 @@
 pub mod config;
 pub mod cycle;
 pub mod exit;
-pub mod rt;
-pub mod trip_file;
-pub mod messages;
-pub mod plan;
-pub mod rt_loop;
 pub mod ipc_loop;
+pub mod messages;
 pub mod notify;
+pub mod plan;
+pub mod rt;
+pub mod rt_loop;
+pub mod trip_file;

@@ -54,7 +54,12 @@ fn install_signals() {
         nix::sys::signal::SigSet::empty(),
     );
     // SIGHUP (the terminal that started it closed) and SIGQUIT also end in the safe state.
-    for sig in [nix::sys::signal::Signal::SIGINT, nix::sys::signal::Signal::SIGTERM, nix::sys::signal::Signal::SIGHUP, nix::sys::signal::Signal::SIGQUIT] {
+    for sig in [
+        nix::sys::signal::Signal::SIGINT,
+        nix::sys::signal::Signal::SIGTERM,
+        nix::sys::signal::Signal::SIGHUP,
+        nix::sys::signal::Signal::SIGQUIT,
+    ] {
         // SAFETY: the handler only stores to an atomic.
         unsafe {
             let _ = nix::sys::signal::sigaction(sig, &action);
@@ -83,7 +88,10 @@ fn lock_port(fd: i32, port: &std::path::Path) -> Result<(), String> {
     // SAFETY: flock on an open descriptor.
     let r = unsafe { libc::flock(fd, libc::LOCK_EX | libc::LOCK_NB) };
     if r != 0 {
-        return Err(format!("{} is locked by another process (another npidd, or the supervisor making it safe)", port.display()));
+        return Err(format!(
+            "{} is locked by another process (another npidd, or the supervisor making it safe)",
+            port.display()
+        ));
     }
     Ok(())
 }
@@ -95,7 +103,9 @@ enum Startup {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
@@ -117,7 +127,9 @@ fn main() -> ExitCode {
         cfg.ipc.prefix = p;
     }
     if cfg.bus.bus_watchdog == 0 {
-        tracing::warn!("bus.bus_watchdog = 0: the servos will NOT stop by themselves if npidd dies or hangs");
+        tracing::warn!(
+            "bus.bus_watchdog = 0: the servos will NOT stop by themselves if npidd dies or hangs"
+        );
     }
     for j in &cfg.joints {
         let want = j.model.spec().current_raw_per_nm();
@@ -128,16 +140,31 @@ fn main() -> ExitCode {
     }
     let trip_file = TripFile::new(cfg.trip_file.clone());
     let initial_trip = trip_file.load().map(|t| {
-        tracing::warn!("a trip persists from an earlier run ({}, joint `{}`, value {:?}); clear it to run", t.reason, t.joint, t.value);
-        let joint = cfg.joints.iter().position(|j| j.name == t.joint).map_or(ipc::ALL_JOINTS, |k| k as u8);
-        ActiveTrip { joint, reason: TripReason::from_name(&t.reason).unwrap_or(TripReason::Supervisor), value: t.value.unwrap_or(f64::NAN) }
+        tracing::warn!(
+            "a trip persists from an earlier run ({}, joint `{}`, value {:?}); clear it to run",
+            t.reason,
+            t.joint,
+            t.value
+        );
+        let joint =
+            cfg.joints.iter().position(|j| j.name == t.joint).map_or(ipc::ALL_JOINTS, |k| k as u8);
+        ActiveTrip {
+            joint,
+            reason: TripReason::from_name(&t.reason).unwrap_or(TripReason::Supervisor),
+            value: t.value.unwrap_or(f64::NAN),
+        }
     });
     install_signals();
 
     let run_on_start = if cli.run_on_start {
         let configs: Vec<_> = cfg.joints.iter().map(|j| j.controller.clone()).collect();
-        let files: Vec<_> = cfg.joints.iter().map(|j| j.controller_path.display().to_string()).collect();
-        match npidd::plan::plan_for(&configs, &files, &ControlRequest::start_run(0, ReferenceSpec::default())) {
+        let files: Vec<_> =
+            cfg.joints.iter().map(|j| j.controller_path.display().to_string()).collect();
+        match npidd::plan::plan_for(
+            &configs,
+            &files,
+            &ControlRequest::start_run(0, ReferenceSpec::default()),
+        ) {
             Ok(p) => Some(Box::new(p)),
             Err(e) => {
                 eprintln!("npidd: --run-on-start: {}", e.detail);
@@ -173,7 +200,16 @@ fn main() -> ExitCode {
         trip_file,
         notifier: Notifier::from_env(),
     };
-    let ipc_ports = IpcPorts { state_rx, event_rx, reply_rx, setpoint_tx, cmd_tx, garbage_rx, stats: reader, health: Arc::clone(&health) };
+    let ipc_ports = IpcPorts {
+        state_rx,
+        event_rx,
+        reply_rx,
+        setpoint_tx,
+        cmd_tx,
+        garbage_rx,
+        stats: reader,
+        health: Arc::clone(&health),
+    };
     let (ipc_ready_tx, ipc_ready_rx) = mpsc::channel::<Result<(), String>>();
     let ipc_thread = std::thread::Builder::new()
         .name("npidd-ipc".into())
@@ -199,11 +235,26 @@ fn main() -> ExitCode {
         }
     }
 
-    let rt_ports = RtPorts { state_tx, event_tx, reply_tx, setpoint_rx, cmd_rx, garbage_tx, stats: rec, health: Arc::clone(&health) };
+    let rt_ports = RtPorts {
+        state_tx,
+        event_tx,
+        reply_tx,
+        setpoint_rx,
+        cmd_rx,
+        garbage_tx,
+        stats: rec,
+        health: Arc::clone(&health),
+    };
     let (startup_tx, startup_rx) = mpsc::channel::<Startup>();
-    let rt_cfg = thread::RtConfig { priority: cfg.loop_.rt_priority as u8, cpus: cfg.loop_.cpu.into_iter().collect(), ..Default::default() };
+    let rt_cfg = thread::RtConfig {
+        priority: cfg.loop_.rt_priority as u8,
+        cpus: cfg.loop_.cpu.into_iter().collect(),
+        ..Default::default()
+    };
     let cfg_rt = cfg.clone();
-    let rt = thread::spawn(rt_cfg, move |_applied| rt_main(cfg_rt, rt_ports, initial_trip, run_on_start, startup_tx));
+    let rt = thread::spawn(rt_cfg, move |_applied| {
+        rt_main(cfg_rt, rt_ports, initial_trip, run_on_start, startup_tx)
+    });
     let rt = match rt {
         Ok(t) => t,
         Err(e) => {
@@ -266,7 +317,13 @@ fn main() -> ExitCode {
 }
 
 /// The RT thread's body: bus startup, then the loop.
-fn rt_main(cfg: DaemonConfig, ports: RtPorts, trip: Option<ActiveTrip>, run_on_start: Option<Box<npidd::plan::RunPlan>>, startup: mpsc::Sender<Startup>) -> u8 {
+fn rt_main(
+    cfg: DaemonConfig,
+    ports: RtPorts,
+    trip: Option<ActiveTrip>,
+    run_on_start: Option<Box<npidd::plan::RunPlan>>,
+    startup: mpsc::Sender<Startup>,
+) -> u8 {
     let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
         Ok(r) => r,
         Err(e) => {
@@ -334,7 +391,9 @@ fn rt_main(cfg: DaemonConfig, ports: RtPorts, trip: Option<ActiveTrip>, run_on_s
 fn emergency_safe(cfg: &DaemonConfig) {
     let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
     rt.block_on(async {
-        let Ok(port) = serial::open(&cfg.bus.port.display().to_string(), cfg.bus.baud) else { return };
+        let Ok(port) = serial::open(&cfg.bus.port.display().to_string(), cfg.bus.baud) else {
+            return;
+        };
         let mut m = Master::new(port, cfg.bus.baud);
         m.set_margin(Duration::from_secs_f64(cfg.bus.reply_margin_ms / 1000.0));
         for j in &cfg.joints {

@@ -5,7 +5,7 @@
 use npid::config::{Config, ReferenceShape as CfgShape};
 use npid::ControllerParams;
 
-use ipc::{ControlRequest, ParamKey, RefusalReason, ReferenceShape, ReferenceSpec};
+use ipc::{ControlRequest, ParamKey, ReferenceShape, ReferenceSpec, RefusalReason};
 
 /// A run ready to start.
 #[derive(Debug, Clone)]
@@ -44,30 +44,46 @@ fn section_of(cfg: &toml::Table, key: &str) -> Option<String> {
 
 /// Applies `(key, value)` pairs to a controller config and re-validates it with the controller's
 /// own checks: an out-of-range value is refused with the key and range, never clamped.
-pub fn apply_params(cfg: &Config, params: &[(ParamKey, f64)], file: &str) -> Result<Config, Refusal> {
-    let mut table: toml::Table = toml::from_str(&cfg.to_toml_string()).expect("a config round-trips through TOML");
+pub fn apply_params(
+    cfg: &Config,
+    params: &[(ParamKey, f64)],
+    file: &str,
+) -> Result<Config, Refusal> {
+    let mut table: toml::Table =
+        toml::from_str(&cfg.to_toml_string()).expect("a config round-trips through TOML");
     for &(key, value) in params {
         if !value.is_finite() {
-            return Err(Refusal::new(RefusalReason::NotFinite, format!("{} = {value} is not finite", key.key())));
+            return Err(Refusal::new(
+                RefusalReason::NotFinite,
+                format!("{} = {value} is not finite", key.key()),
+            ));
         }
         let Some(section) = section_of(&table, key.key()) else {
-            return Err(Refusal::new(RefusalReason::UnknownKey, format!("{} is not a key of this controller", key.key())));
+            return Err(Refusal::new(
+                RefusalReason::UnknownKey,
+                format!("{} is not a key of this controller", key.key()),
+            ));
         };
         let t = table.get_mut(&section).and_then(|v| v.as_table_mut()).expect("section exists");
         // Keep integers integers (command_sign, rbf_nodes, ...).
         let v = match t.get(key.key()) {
-            Some(toml::Value::Integer(_)) if value.fract() == 0.0 => toml::Value::Integer(value as i64),
+            Some(toml::Value::Integer(_)) if value.fract() == 0.0 => {
+                toml::Value::Integer(value as i64)
+            }
             _ => toml::Value::Float(value),
         };
         t.insert(key.key().to_string(), v);
     }
     let text = toml::to_string(&table).expect("serialises");
-    Config::from_toml_str(&text, file).map_err(|e| Refusal::new(RefusalReason::OutOfEnvelope, e.to_string()))
+    Config::from_toml_str(&text, file)
+        .map_err(|e| Refusal::new(RefusalReason::OutOfEnvelope, e.to_string()))
 }
 
 /// Applies a request's reference spec (NaN fields: as configured) to a config.
 pub fn apply_reference(cfg: &Config, spec: &ReferenceSpec, file: &str) -> Result<Config, Refusal> {
-    let shape = ReferenceShape::try_from(spec.shape).map_err(|v| Refusal::new(RefusalReason::BadRequest, format!("reference shape {v} is undefined")))?;
+    let shape = ReferenceShape::try_from(spec.shape).map_err(|v| {
+        Refusal::new(RefusalReason::BadRequest, format!("reference shape {v} is undefined"))
+    })?;
     let mut c = cfg.clone();
     let set = |dst: &mut f64, v: f64| {
         if !v.is_nan() {
@@ -84,7 +100,10 @@ pub fn apply_reference(cfg: &Config, spec: &ReferenceSpec, file: &str) -> Result
         ("center_deg", spec.center_deg),
     ] {
         if v.is_infinite() {
-            return Err(Refusal::new(RefusalReason::NotFinite, format!("reference {name} = {v} is not finite")));
+            return Err(Refusal::new(
+                RefusalReason::NotFinite,
+                format!("reference {name} = {v} is not finite"),
+            ));
         }
     }
     match shape {
@@ -111,24 +130,37 @@ pub fn apply_reference(cfg: &Config, spec: &ReferenceSpec, file: &str) -> Result
         return Err(Refusal::new(RefusalReason::BadRequest, "a per-run centre is not supported: set startup.start_center_deg in the controller config"));
     }
     // The envelope: the commanded motion must fit inside the position guard.
-    let reach = c.reference.amplitude_deg.abs().max(c.reference.step_delta_deg.unwrap_or(0.0).abs());
+    let reach =
+        c.reference.amplitude_deg.abs().max(c.reference.step_delta_deg.unwrap_or(0.0).abs());
     if let Some(guard) = c.guard.q_abs_guard_deg {
         if reach > guard {
             return Err(Refusal::new(RefusalReason::OutOfEnvelope, format!("reference reaches {reach} deg from the centre, beyond q_abs_guard_deg = {guard}")));
         }
     }
     let text = c.to_toml_string();
-    Config::from_toml_str(&text, file).map_err(|e| Refusal::new(RefusalReason::OutOfEnvelope, e.to_string()))
+    Config::from_toml_str(&text, file)
+        .map_err(|e| Refusal::new(RefusalReason::OutOfEnvelope, e.to_string()))
 }
 
 /// Builds the plan of a StartRun request for every joint.
-pub fn plan_for(configs: &[Config], files: &[String], req: &ControlRequest) -> Result<RunPlan, Refusal> {
+pub fn plan_for(
+    configs: &[Config],
+    files: &[String],
+    req: &ControlRequest,
+) -> Result<RunPlan, Refusal> {
     let mut out = Vec::with_capacity(configs.len());
     for (cfg, file) in configs.iter().zip(files) {
         let params: Vec<(ParamKey, f64)> = req
             .params()
             .iter()
-            .map(|p| ParamKey::try_from(p.key).map(|k| (k, p.value)).map_err(|k| Refusal::new(RefusalReason::UnknownKey, format!("parameter key {k} is undefined"))))
+            .map(|p| {
+                ParamKey::try_from(p.key).map(|k| (k, p.value)).map_err(|k| {
+                    Refusal::new(
+                        RefusalReason::UnknownKey,
+                        format!("parameter key {k} is undefined"),
+                    )
+                })
+            })
             .collect::<Result<_, _>>()?;
         let c = apply_params(cfg, &params, file)?;
         out.push(apply_reference(&c, &req.reference, file)?);
@@ -136,7 +168,13 @@ pub fn plan_for(configs: &[Config], files: &[String], req: &ControlRequest) -> R
     let duration_s = out[0].run.duration;
     let external = out[0].reference.reference_shape == CfgShape::External;
     let n = out.len();
-    Ok(RunPlan { controllers: out.iter().map(Config::to_params).collect(), configs: out, duration_s, external, retired: Vec::with_capacity(n) })
+    Ok(RunPlan {
+        controllers: out.iter().map(Config::to_params).collect(),
+        configs: out,
+        duration_s,
+        external,
+        retired: Vec::with_capacity(n),
+    })
 }
 
 #[cfg(test)]
@@ -145,7 +183,8 @@ mod tests {
     use std::path::Path;
 
     fn headline() -> Config {
-        Config::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/headline.toml"))).unwrap()
+        Config::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/headline.toml")))
+            .unwrap()
     }
 
     #[test]
@@ -155,7 +194,8 @@ mod tests {
         let e = apply_params(&headline(), &[(ParamKey::MaxControl, -1.0)], "headline").unwrap_err();
         assert_eq!(e.reason, RefusalReason::OutOfEnvelope);
         assert!(e.detail.contains("max_control"), "{}", e.detail);
-        let e = apply_params(&headline(), &[(ParamKey::GammaLink, f64::NAN)], "headline").unwrap_err();
+        let e =
+            apply_params(&headline(), &[(ParamKey::GammaLink, f64::NAN)], "headline").unwrap_err();
         assert_eq!(e.reason, RefusalReason::NotFinite);
     }
 
@@ -170,6 +210,9 @@ mod tests {
         let c = apply_reference(&headline(), &spec, "headline").unwrap();
         assert_eq!((c.reference.amplitude_deg, c.run.duration), (5.0, 2.0));
         spec.frequency_hz = f64::INFINITY;
-        assert_eq!(apply_reference(&headline(), &spec, "headline").unwrap_err().reason, RefusalReason::NotFinite);
+        assert_eq!(
+            apply_reference(&headline(), &spec, "headline").unwrap_err().reason,
+            RefusalReason::NotFinite
+        );
     }
 }

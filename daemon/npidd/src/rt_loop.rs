@@ -84,7 +84,9 @@ pub fn trip_reason(f: &Fault) -> (TripReason, f64) {
             t.value,
         ),
         Fault::BusErrors { consecutive } => (TripReason::BusErrors, *consecutive as f64),
-        Fault::DeviceAlert { hardware_error_status } => (TripReason::DeviceAlert, *hardware_error_status as f64),
+        Fault::DeviceAlert { hardware_error_status } => {
+            (TripReason::DeviceAlert, *hardware_error_status as f64)
+        }
         Fault::Temperature { celsius } => (TripReason::TemperatureGuard, *celsius),
         Fault::Voltage { volts } => (TripReason::VoltageGuard, *volts),
         Fault::Watchdog => (TripReason::Watchdog, -1.0),
@@ -121,16 +123,23 @@ pub struct Runner<T> {
 }
 
 impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
-    pub fn new(cfg: DaemonConfig, master: Master<T>, ports: RtPorts, trip: Option<ActiveTrip>) -> Self {
+    pub fn new(
+        cfg: DaemonConfig,
+        master: Master<T>,
+        ports: RtPorts,
+        trip: Option<ActiveTrip>,
+    ) -> Self {
         let joints: Vec<JointSlot> = cfg
             .joints
             .iter()
             .map(|j| JointSlot::new(j.id, npid::Joint::new(j.controller.to_params())))
             .collect();
         let n = joints.len();
-        let mut cycle = Cycle::new(master, joints, cfg.bus.fast_sync_read, cfg.bus.max_consecutive_errors);
+        let mut cycle =
+            Cycle::new(master, joints, cfg.bus.fast_sync_read, cfg.bus.max_consecutive_errors);
         cycle.ack_writes = cfg.bus.goal_write == crate::config::GoalWrite::Ack;
-        let period = Period::new(Duration::from_secs_f64(1.0 / cfg.rate_hz)).expect("a validated rate");
+        let period =
+            Period::new(Duration::from_secs_f64(1.0 / cfg.rate_hz)).expect("a validated rate");
         // 10 s without one good cycle: the bus is gone.
         let bus_lost_cycles = (10.0 * cfg.rate_hz).ceil() as u32;
         Runner {
@@ -157,7 +166,8 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
     }
 
     fn with_names(mut self) -> Self {
-        self.names = self.cfg.joints.iter().map(|j| &*Box::leak(j.name.clone().into_boxed_str())).collect();
+        self.names =
+            self.cfg.joints.iter().map(|j| &*Box::leak(j.name.clone().into_boxed_str())).collect();
         self
     }
 
@@ -166,7 +176,14 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         self.ports.health.run_state.store(s as u8, Ordering::Relaxed);
     }
 
-    fn event(&mut self, kind: EventKind, joint: u8, reason: u8, value: f64, detail: std::fmt::Arguments<'_>) {
+    fn event(
+        &mut self,
+        kind: EventKind,
+        joint: u8,
+        reason: u8,
+        value: f64,
+        detail: std::fmt::Arguments<'_>,
+    ) {
         self.event_seq += 1;
         let mut e = Event::new(kind, joint, self.run_id);
         e.seq = self.event_seq;
@@ -177,7 +194,11 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         self.ports.event_tx.push(e);
     }
 
-    fn reply(&mut self, request_id: u64, refusal: Option<(RefusalReason, std::fmt::Arguments<'_>)>) {
+    fn reply(
+        &mut self,
+        request_id: u64,
+        refusal: Option<(RefusalReason, std::fmt::Arguments<'_>)>,
+    ) {
         let mut r = ControlResponse::accepted(request_id, self.state, self.run_id);
         if let Some(t) = self.trip {
             r.trip_reason = t.reason as u8;
@@ -228,7 +249,12 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             // Hold the present position in position mode (gravity-loaded joints).
             let m = &mut self.cycle.master;
             // Position mode reports the one-turn position: read it after the switch.
-            m.write_u8(id, addr::OPERATING_MODE, dynamixel::control_table::operating_mode::POSITION).await?;
+            m.write_u8(
+                id,
+                addr::OPERATING_MODE,
+                dynamixel::control_table::operating_mode::POSITION,
+            )
+            .await?;
             m.write_i16(id, addr::GOAL_CURRENT, 0).await?;
             let pos = m.read_i32(id, addr::PRESENT_POSITION).await?.data;
             m.write_i32(id, addr::GOAL_POSITION, pos).await?;
@@ -248,7 +274,14 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             last = self.arm_once().await;
             match &last {
                 Ok(()) => return Ok(()),
-                Err((e, _)) if matches!(e.kind(), dynamixel::ErrorKind::Timeout | dynamixel::ErrorKind::Corrupt) => continue,
+                Err((e, _))
+                    if matches!(
+                        e.kind(),
+                        dynamixel::ErrorKind::Timeout | dynamixel::ErrorKind::Corrupt
+                    ) =>
+                {
+                    continue
+                }
                 Err(_) => break,
             }
         }
@@ -270,13 +303,22 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                     bus_watchdog: wd,
                 };
                 let id = j.id;
-                sequence::precentre(&mut self.cycle.master, id, &p, &mut SleepUnless(&self.ports.health.stop)).await.map_err(|e| (e, format!("joint {}: pre-centring", self.cfg.joints[k].name)))?;
+                sequence::precentre(
+                    &mut self.cycle.master,
+                    id,
+                    &p,
+                    &mut SleepUnless(&self.ports.health.stop),
+                )
+                .await
+                .map_err(|e| (e, format!("joint {}: pre-centring", self.cfg.joints[k].name)))?;
             }
         }
         let cm = CurrentMode { return_delay: self.cfg.bus.return_delay as u8, bus_watchdog: wd };
         for k in 0..self.cfg.joints.len() {
             let id = self.cfg.joints[k].id;
-            sequence::enter_current_mode(&mut self.cycle.master, id, cm).await.map_err(|e| (e, format!("joint {}: current mode", self.cfg.joints[k].name)))?;
+            sequence::enter_current_mode(&mut self.cycle.master, id, cm)
+                .await
+                .map_err(|e| (e, format!("joint {}: current mode", self.cfg.joints[k].name)))?;
         }
         Ok(())
     }
@@ -292,8 +334,14 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         match c {
             RtCommand::Status { request_id } => self.reply(request_id, None),
             RtCommand::Arm { request_id } => match self.state {
-                RunState::Tripped => self.reply(request_id, Some((RefusalReason::Tripped, format_args!("tripped: clear the trip first")))),
-                RunState::Running => self.reply(request_id, Some((RefusalReason::Running, format_args!("a run is in progress")))),
+                RunState::Tripped => self.reply(
+                    request_id,
+                    Some((RefusalReason::Tripped, format_args!("tripped: clear the trip first"))),
+                ),
+                RunState::Running => self.reply(
+                    request_id,
+                    Some((RefusalReason::Running, format_args!("a run is in progress"))),
+                ),
                 RunState::Armed => self.reply(request_id, None),
                 _ => {
                     let r = self.arm().await;
@@ -306,14 +354,23 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                         Err(e) => {
                             let _ = self.safe_all().await;
                             self.set_state(RunState::Idle);
-                            self.reply(request_id, Some((RefusalReason::BusDown, format_args!("{e}"))));
+                            self.reply(
+                                request_id,
+                                Some((RefusalReason::BusDown, format_args!("{e}"))),
+                            );
                         }
                     }
                 }
             },
             RtCommand::Disarm { request_id } => match self.state {
-                RunState::Running => self.reply(request_id, Some((RefusalReason::Running, format_args!("stop the run first")))),
-                RunState::Tripped => self.reply(request_id, Some((RefusalReason::Tripped, format_args!("tripped: clear the trip first")))),
+                RunState::Running => self.reply(
+                    request_id,
+                    Some((RefusalReason::Running, format_args!("stop the run first"))),
+                ),
+                RunState::Tripped => self.reply(
+                    request_id,
+                    Some((RefusalReason::Tripped, format_args!("tripped: clear the trip first"))),
+                ),
                 _ => {
                     let _ = self.safe_all().await;
                     self.set_state(RunState::Idle);
@@ -332,7 +389,13 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                     self.reply(request_id, None);
                 } else {
                     let st = self.state;
-                    self.reply(request_id, Some((RefusalReason::NotRunning, format_args!("no run in progress (state {st})"))));
+                    self.reply(
+                        request_id,
+                        Some((
+                            RefusalReason::NotRunning,
+                            format_args!("no run in progress (state {st})"),
+                        )),
+                    );
                 }
             }
             RtCommand::ClearTrip { request_id } => {
@@ -344,7 +407,11 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                     // A latched hardware error needs a servo reboot: the clear is the explicit
                     // request for it. Reboot the tripped joint (all when unknown) and check.
                     let n = self.cycle.joints.len();
-                    let which = if (t.joint as usize) < n { t.joint as usize..t.joint as usize + 1 } else { 0..n };
+                    let which = if (t.joint as usize) < n {
+                        t.joint as usize..t.joint as usize + 1
+                    } else {
+                        0..n
+                    };
                     for k in which.clone() {
                         let id = self.cycle.joints[k].id;
                         let _ = self.cycle.master.reboot(id).await;
@@ -368,7 +435,13 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                 }
                 let _ = self.safe_all().await;
                 self.set_state(RunState::Idle);
-                self.event(EventKind::TripCleared, t.joint, t.reason as u8, t.value, format_args!("trip {} cleared", t.reason));
+                self.event(
+                    EventKind::TripCleared,
+                    t.joint,
+                    t.reason as u8,
+                    t.value,
+                    format_args!("trip {} cleared", t.reason),
+                );
                 self.reply(request_id, None);
             }
         }
@@ -376,8 +449,18 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
 
     async fn start(&mut self, request_id: u64, plan: Box<RunPlan>) {
         match self.state {
-            RunState::Tripped => return self.reply(request_id, Some((RefusalReason::Tripped, format_args!("tripped: clear the trip first")))),
-            RunState::Running => return self.reply(request_id, Some((RefusalReason::Running, format_args!("a run is in progress")))),
+            RunState::Tripped => {
+                return self.reply(
+                    request_id,
+                    Some((RefusalReason::Tripped, format_args!("tripped: clear the trip first"))),
+                )
+            }
+            RunState::Running => {
+                return self.reply(
+                    request_id,
+                    Some((RefusalReason::Running, format_args!("a run is in progress"))),
+                )
+            }
             RunState::Armed => {}
             _ => {
                 let r = self.arm().await;
@@ -386,7 +469,8 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                     let _ = self.safe_all().await;
                     self.set_state(RunState::Idle);
                     let _ = self.ports.garbage_tx.push(plan);
-                    return self.reply(request_id, Some((RefusalReason::BusDown, format_args!("{e}"))));
+                    return self
+                        .reply(request_id, Some((RefusalReason::BusDown, format_args!("{e}"))));
                 }
             }
         }
@@ -407,7 +491,13 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         self.run_k0 = None;
         self.set_state(RunState::Running);
         let (id, d) = (self.run_id, self.duration_s);
-        self.event(EventKind::RunStarted, ipc::ALL_JOINTS, 0, d, format_args!("run {id} for {d} s"));
+        self.event(
+            EventKind::RunStarted,
+            ipc::ALL_JOINTS,
+            0,
+            d,
+            format_args!("run {id} for {d} s"),
+        );
         self.reply(request_id, None);
     }
 
@@ -435,7 +525,13 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         h.trip_seq.fetch_add(1, Ordering::Release);
         self.set_state(RunState::Tripped);
         let name = self.names.get(joint as usize).copied().unwrap_or("all");
-        self.event(EventKind::GuardTrip, joint, reason as u8, value, format_args!("{reason} on joint {name}: value {value:.6}"));
+        self.event(
+            EventKind::GuardTrip,
+            joint,
+            reason as u8,
+            value,
+            format_args!("{reason} on joint {name}: value {value:.6}"),
+        );
     }
 
     /// The loop. Returns the process exit code.
@@ -494,16 +590,21 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             if armed {
                 if let Some(k) = self.cycle.joints.iter().position(|j| j.alert) {
                     let status = self.cycle.joints[k].health.hardware_error_status;
-                    self.cycle.joints[k].fault = Some(Fault::DeviceAlert { hardware_error_status: status });
+                    self.cycle.joints[k].fault =
+                        Some(Fault::DeviceAlert { hardware_error_status: status });
                 }
-                if let Some((k, f)) = self.cycle.joints.iter().enumerate().find_map(|(k, j)| j.fault.map(|f| (k, f))) {
+                if let Some((k, f)) =
+                    self.cycle.joints.iter().enumerate().find_map(|(k, j)| j.fault.map(|f| (k, f)))
+                {
                     let (reason, value) = trip_reason(&f);
                     self.trip_now(k as u8, reason, value).await;
                 }
             }
             // Trips: a joint's fault, the overrun guard, the run's end.
             if running {
-                if let Some((k, f)) = self.cycle.joints.iter().enumerate().find_map(|(k, j)| j.fault.map(|f| (k, f))) {
+                if let Some((k, f)) =
+                    self.cycle.joints.iter().enumerate().find_map(|(k, j)| j.fault.map(|f| (k, f)))
+                {
                     let (reason, value) = trip_reason(&f);
                     self.trip_now(k as u8, reason, value).await;
                 } else if self.period.overrun_tripped(self.cfg.loop_.max_consecutive_overruns) {
@@ -514,14 +615,33 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                 }
             }
             if tick.skipped > 0 && tick.consecutive_overruns == 1 {
-                self.event(EventKind::OverrunBurst, ipc::ALL_JOINTS, 0, tick.skipped as f64, format_args!("{} periods skipped", tick.skipped));
+                self.event(
+                    EventKind::OverrunBurst,
+                    ipc::ALL_JOINTS,
+                    0,
+                    tick.skipped as f64,
+                    format_args!("{} periods skipped", tick.skipped),
+                );
             }
             if consecutive == 1 {
-                let (kind, number, id) = self.cycle.last_error.unwrap_or((dynamixel::ErrorKind::Io, None, 0xFF));
-                self.event(EventKind::BusFault, ipc::ALL_JOINTS, 0, 1.0, format_args!("bus transaction failed: {kind:?} {number:?} (ID {id})"));
+                let (kind, number, id) =
+                    self.cycle.last_error.unwrap_or((dynamixel::ErrorKind::Io, None, 0xFF));
+                self.event(
+                    EventKind::BusFault,
+                    ipc::ALL_JOINTS,
+                    0,
+                    1.0,
+                    format_args!("bus transaction failed: {kind:?} {number:?} (ID {id})"),
+                );
             }
             if consecutive >= self.bus_lost_cycles {
-                self.event(EventKind::BusFault, ipc::ALL_JOINTS, 0, consecutive as f64, format_args!("bus lost: {consecutive} failed cycles"));
+                self.event(
+                    EventKind::BusFault,
+                    ipc::ALL_JOINTS,
+                    0,
+                    consecutive as f64,
+                    format_args!("bus lost: {consecutive} failed cycles"),
+                );
                 let _ = self.safe_all().await;
                 self.ports.health.done.store(true, Ordering::Relaxed);
                 return crate::exit::BUS_LOST;
@@ -575,7 +695,15 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
     fn setpoint(&mut self, sp: SetpointMsg) {
         let k = sp.joint as usize;
         let (q, qd) = (sp.setpoint.q_ref_rad, sp.setpoint.qd_ref_rad_s);
-        let refuse = |r: &mut Self, why: std::fmt::Arguments<'_>| r.event(EventKind::SetpointRefused, sp.joint, RefusalReason::OutOfEnvelope as u8, q, why);
+        let refuse = |r: &mut Self, why: std::fmt::Arguments<'_>| {
+            r.event(
+                EventKind::SetpointRefused,
+                sp.joint,
+                RefusalReason::OutOfEnvelope as u8,
+                q,
+                why,
+            )
+        };
         if k >= self.cycle.joints.len() {
             return refuse(self, format_args!("joint index {k} does not exist"));
         }
@@ -590,14 +718,29 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         };
         let g = &self.cfg.joints[k].controller.guard;
         let Some(guard_deg) = g.q_abs_guard_deg else {
-            return refuse(self, format_args!("no q_abs_guard_deg configured: external setpoints need an envelope"));
+            return refuse(
+                self,
+                format_args!("no q_abs_guard_deg configured: external setpoints need an envelope"),
+            );
         };
         if (q - centre).abs() > guard_deg.to_radians() {
-            return refuse(self, format_args!("setpoint {:.3} deg is {:.3} deg from the centre, beyond the guard", q.to_degrees(), (q - centre).to_degrees()));
+            return refuse(
+                self,
+                format_args!(
+                    "setpoint {:.3} deg is {:.3} deg from the centre, beyond the guard",
+                    q.to_degrees(),
+                    (q - centre).to_degrees()
+                ),
+            );
         }
         if let Some(vmax) = g.velocity_abs_max_rad_s {
             if qd.abs() > vmax {
-                return refuse(self, format_args!("setpoint velocity {qd:.3} rad/s beyond the velocity guard {vmax} rad/s"));
+                return refuse(
+                    self,
+                    format_args!(
+                        "setpoint velocity {qd:.3} rad/s beyond the velocity guard {vmax} rad/s"
+                    ),
+                );
             }
         }
         if let Reference::External(x) = self.cycle.joints[k].controller.reference_mut() {
@@ -605,10 +748,22 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         }
     }
 
-    fn publish(&mut self, k: usize, tick: &crate::rt::clock::Tick, cycle_ns: u64, bus_ns: u64, t: f64) {
+    fn publish(
+        &mut self,
+        k: usize,
+        tick: &crate::rt::clock::Tick,
+        cycle_ns: u64,
+        bus_ns: u64,
+        t: f64,
+    ) {
         self.seq[k] += 1;
         let j = &self.cycle.joints[k];
-        let mut s = ipc::State { seq: self.seq[k], run_id: self.run_id, t_mono_ns: tick.woke.as_nanos(), ..ipc::State::default() };
+        let mut s = ipc::State {
+            seq: self.seq[k],
+            run_id: self.run_id,
+            t_mono_ns: tick.woke.as_nanos(),
+            ..ipc::State::default()
+        };
         s.q_rad = j.present.position_rad();
         s.qd_raw_rad_s = j.present.velocity_rad_s();
         s.present_current_raw = j.present.current;

@@ -36,7 +36,11 @@ impl TripFile {
         let text = std::fs::read_to_string(p).ok()?;
         Some(serde_json::from_str(&text).unwrap_or(PersistedTrip {
             joint: String::new(),
-            reason: format!("unreadable trip file {}: {}", p.display(), text.chars().take(60).collect::<String>()),
+            reason: format!(
+                "unreadable trip file {}: {}",
+                p.display(),
+                text.chars().take(60).collect::<String>()
+            ),
             value: None,
             limit: None,
             run_id: 0,
@@ -74,7 +78,14 @@ mod tests {
         let p = std::env::temp_dir().join(format!("npidd-trip-test-{}.json", std::process::id()));
         let f = TripFile::new(Some(p.clone()));
         assert!(f.load().is_none());
-        let t = PersistedTrip { joint: "wrist".into(), reason: "PositionGuard".into(), value: Some(35.3), limit: Some(35.0), run_id: 2, at_unix_s: 1.0 };
+        let t = PersistedTrip {
+            joint: "wrist".into(),
+            reason: "PositionGuard".into(),
+            value: Some(35.3),
+            limit: Some(35.0),
+            run_id: 2,
+            at_unix_s: 1.0,
+        };
         f.store(&t).unwrap();
         assert_eq!(f.load(), Some(t));
         std::fs::write(&p, "garbage").unwrap();

@@ -11,15 +11,24 @@ use plant::virtual_time::{VirtualBus, VirtualPort};
 use plant::{Bus, Device, Joint, JointParams};
 
 fn setup(ids: &[u8]) -> (VirtualBus<Joint>, Cycle<VirtualPort<Joint>>) {
-    let devices = ids.iter().map(|&id| Device::new(id, Model::Xm430W350, Joint::new(JointParams::default(), id as u64, 140f64.to_radians()))).collect();
+    let devices = ids
+        .iter()
+        .map(|&id| {
+            Device::new(
+                id,
+                Model::Xm430W350,
+                Joint::new(JointParams::default(), id as u64, 140f64.to_radians()),
+            )
+        })
+        .collect();
     let vb = VirtualBus::new(Bus::new(devices, 1));
     let mut m = Master::new(vb.port(), 1_000_000);
     m.set_margin(Duration::from_millis(5));
-    let cfg = Config::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/headline.toml"))).unwrap();
-    let joints = ids
-        .iter()
-        .map(|&id| JointSlot::new(id, npid::Joint::new(cfg.to_params())))
-        .collect();
+    let cfg =
+        Config::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/headline.toml")))
+            .unwrap();
+    let joints =
+        ids.iter().map(|&id| JointSlot::new(id, npid::Joint::new(cfg.to_params()))).collect();
     (vb, Cycle::new(m, joints, true, 3))
 }
 
@@ -32,7 +41,13 @@ fn runs_the_controller_and_writes_goals_for_two_joints() {
     let (vb, mut c) = setup(&[5, 6]);
     rt().block_on(async {
         for id in [5, 6] {
-            sequence::enter_current_mode(&mut c.master, id, CurrentMode { return_delay: 0, bus_watchdog: 5 }).await.unwrap();
+            sequence::enter_current_mode(
+                &mut c.master,
+                id,
+                CurrentMode { return_delay: 0, bus_watchdog: 5 },
+            )
+            .await
+            .unwrap();
         }
         for j in &mut c.joints {
             j.running = true;
@@ -51,7 +66,9 @@ fn runs_the_controller_and_writes_goals_for_two_joints() {
         assert!(nonzero > 100, "the controller never commanded current");
         // What the devices hold is what was written last.
         for j in &c.joints {
-            let g = vb.with(|b| b.device(j.id).unwrap().value(dynamixel::control_table::addr::GOAL_CURRENT));
+            let g = vb.with(|b| {
+                b.device(j.id).unwrap().value(dynamixel::control_table::addr::GOAL_CURRENT)
+            });
             assert_eq!(g, j.goal_register as i64);
             assert!(j.fault.is_none());
         }

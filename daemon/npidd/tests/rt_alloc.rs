@@ -103,7 +103,12 @@ fn rt_cycle_does_not_allocate_after_start() {
                 rec.record(stats::CycleSample::from_tick(&tick, cycle_ns, bus_ns));
                 if tick.k % 100 == 0 {
                     // Out of range on purpose: saturates, must not allocate either.
-                    rec.record(stats::CycleSample { lateness_ns: u64::MAX / 2, cycle_ns: 5_000_000_000, bus_ns: 0, skipped: 3 });
+                    rec.record(stats::CycleSample {
+                        lateness_ns: u64::MAX / 2,
+                        cycle_ns: 5_000_000_000,
+                        bus_ns: 0,
+                        skipped: 3,
+                    });
                     extras += 1;
                 }
                 if tick.k % 50 == 0 {
@@ -117,7 +122,13 @@ fn rt_cycle_does_not_allocate_after_start() {
         run(&mut period, CYCLES);
         let after = counts();
         std::hint::black_box(acc);
-        (after.0 - before.0, after.1 - before.1, rec, state_tx.pushed() + state_tx.dropped(), extras)
+        (
+            after.0 - before.0,
+            after.1 - before.1,
+            rec,
+            state_tx.pushed() + state_tx.dropped(),
+            extras,
+        )
     })
     .unwrap();
     for w in &rt.applied().warnings {

@@ -41,14 +41,18 @@ fn quantiles_are_within_the_configured_precision() {
 
 #[test]
 fn bad_configs_are_refused() {
-    assert_eq!(stats::channel(StatsConfig { buffers: 1, ..Default::default() }).err(), Some(StatsError::Buffers(1)));
+    assert_eq!(
+        stats::channel(StatsConfig { buffers: 1, ..Default::default() }).err(),
+        Some(StatsError::Buffers(1))
+    );
     let e = stats::channel(StatsConfig { sigfig: 9, ..Default::default() }).err().unwrap();
     assert!(matches!(e, StatsError::Bounds { metric: "lateness", .. }), "{e}");
 }
 
 #[test]
 fn a_stalled_reader_delays_snapshots_but_loses_no_sample() {
-    let (mut rec, mut reader) = stats::channel(StatsConfig { buffers: 2, ..Default::default() }).unwrap();
+    let (mut rec, mut reader) =
+        stats::channel(StatsConfig { buffers: 2, ..Default::default() }).unwrap();
     for i in 0..10 {
         rec.record(sample(1000 + i));
     }
@@ -94,7 +98,11 @@ fn overruns_and_skips_are_counted() {
 #[test]
 fn across_threads_the_totals_add_up() {
     const N: u64 = 200_000;
-    let (mut rec, mut reader) = stats::channel(StatsConfig { lateness_max: Duration::from_millis(10), ..Default::default() }).unwrap();
+    let (mut rec, mut reader) = stats::channel(StatsConfig {
+        lateness_max: Duration::from_millis(10),
+        ..Default::default()
+    })
+    .unwrap();
     let rt = std::thread::spawn(move || {
         for i in 0..N {
             rec.record(sample(i % 20_000_000));

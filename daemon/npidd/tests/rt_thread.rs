@@ -35,7 +35,10 @@ fn fifo_is_applied_or_the_refusal_is_reported() {
     } else {
         // Not privileged here: the refusal is typed and the thread runs SCHED_OTHER.
         assert!(!is_root(), "as root SCHED_FIFO 80 and mlockall must work: {:?}", a.warnings);
-        assert!(a.warnings.iter().any(|w| matches!(w, RtWarning::FifoRefused { requested: 80, .. })));
+        assert!(a
+            .warnings
+            .iter()
+            .any(|w| matches!(w, RtWarning::FifoRefused { requested: 80, .. })));
         assert_eq!(a.policy, Policy::Other);
         assert!(!a.is_realtime());
     }
@@ -75,7 +78,12 @@ fn unprivileged_fifo_is_refused_with_a_typed_warning() {
                 assert_eq!(libc::setrlimit(libc::RLIMIT_RTPRIO, &low), 0);
             }
             if libc::geteuid() == 0 {
-                let r = libc::syscall(libc::SYS_setresuid, -1i32 as libc::uid_t, 65534 as libc::uid_t, -1i32 as libc::uid_t);
+                let r = libc::syscall(
+                    libc::SYS_setresuid,
+                    -1i32 as libc::uid_t,
+                    65534 as libc::uid_t,
+                    -1i32 as libc::uid_t,
+                );
                 assert_eq!(r, 0, "setresuid");
             }
         }
@@ -86,7 +94,11 @@ fn unprivileged_fifo_is_refused_with_a_typed_warning() {
     let a = h.join().unwrap();
     assert_eq!(a.policy, Policy::Other);
     assert!(!a.is_realtime());
-    let w = a.warnings.iter().find(|w| matches!(w, RtWarning::FifoRefused { .. })).expect("FifoRefused");
+    let w = a
+        .warnings
+        .iter()
+        .find(|w| matches!(w, RtWarning::FifoRefused { .. }))
+        .expect("FifoRefused");
     match w {
         RtWarning::FifoRefused { requested, errno, rlimit_rtprio } => {
             assert_eq!(*requested, 70);
@@ -104,7 +116,11 @@ fn affinity_is_applied_and_reported() {
     let allowed = thread::current_cpus();
     let cpu = *allowed.last().unwrap();
     let a = run(RtConfig { cpus: vec![cpu], ..cfg(10) });
-    assert!(!a.warnings.iter().any(|w| matches!(w, RtWarning::AffinityRefused { .. })), "{:?}", a.warnings);
+    assert!(
+        !a.warnings.iter().any(|w| matches!(w, RtWarning::AffinityRefused { .. })),
+        "{:?}",
+        a.warnings
+    );
     assert_eq!(a.cpus, vec![cpu]);
 }
 
@@ -112,7 +128,9 @@ fn affinity_is_applied_and_reported() {
 fn an_impossible_cpu_is_refused_and_the_inherited_affinity_kept() {
     let allowed = thread::current_cpus();
     let a = run(RtConfig { cpus: vec![1000], ..cfg(10) });
-    assert!(a.warnings.iter().any(|w| matches!(w, RtWarning::AffinityRefused { requested, .. } if requested == &vec![1000])));
+    assert!(a.warnings.iter().any(
+        |w| matches!(w, RtWarning::AffinityRefused { requested, .. } if requested == &vec![1000])
+    ));
     assert_eq!(a.cpus, allowed);
 }
 
@@ -153,5 +171,8 @@ fn a_refused_fifo_falls_back_even_from_a_real_time_parent() {
     .unwrap();
     let child = parent.join().unwrap();
     assert_eq!((child.policy, child.priority), (Policy::Other, 0));
-    assert!(child.warnings.iter().any(|w| matches!(w, RtWarning::InvalidPriority { requested: 0, .. })));
+    assert!(child
+        .warnings
+        .iter()
+        .any(|w| matches!(w, RtWarning::InvalidPriority { requested: 0, .. })));
 }

@@ -109,7 +109,9 @@ fn bench(c: &mut Criterion) {
     let sim = start(false);
     let mut m = rt.block_on(setup(&sim.1));
     let mut buf = [0u8; 10];
-    c.bench_function("cycle_transaction_pty_unpaced", |b| b.iter(|| rt.block_on(cycle(&mut m, &mut buf))));
+    c.bench_function("cycle_transaction_pty_unpaced", |b| {
+        b.iter(|| rt.block_on(cycle(&mut m, &mut buf)))
+    });
 }
 
 criterion_group! {

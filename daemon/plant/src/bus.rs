@@ -57,7 +57,10 @@ pub struct Bus<A> {
 impl<A: Actuator> Bus<A> {
     pub fn new(devices: Vec<Device<A>>, seed: u64) -> Self {
         Bus {
-            slots: devices.into_iter().map(|device| Slot { device, faults: Faults::default() }).collect(),
+            slots: devices
+                .into_iter()
+                .map(|device| Slot { device, faults: Faults::default() })
+                .collect(),
             decoder: Decoder::default(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xB05),
             stats: BusStats::default(),
@@ -164,7 +167,13 @@ impl<A: Actuator> Bus<A> {
     }
 
     /// Appends one device's status packet, subject to its faults.
-    fn reply(&mut self, i: usize, number: Option<ErrorNumber>, params: &[u8], out: &mut Vec<Reply>) {
+    fn reply(
+        &mut self,
+        i: usize,
+        number: Option<ErrorNumber>,
+        params: &[u8],
+        out: &mut Vec<Reply>,
+    ) {
         let slot = &self.slots[i];
         let mut bytes = Vec::with_capacity(16 + params.len());
         encode_status(slot.device.id(), slot.device.error_byte(number), params, &mut bytes);
@@ -262,7 +271,8 @@ impl<A: Actuator> Bus<A> {
     }
 
     fn broadcast(&mut self, instruction: &Instruction<'_>, out: &mut Vec<Reply>) {
-        let live: Vec<usize> = (0..self.slots.len()).filter(|&i| !self.slots[i].faults.silent).collect();
+        let live: Vec<usize> =
+            (0..self.slots.len()).filter(|&i| !self.slots[i].faults.silent).collect();
         match *instruction {
             Instruction::Ping => {
                 let mut order = live.clone();
@@ -292,7 +302,8 @@ impl<A: Actuator> Bus<A> {
                 }
             }
             Instruction::FastSyncRead(s) => {
-                let entries: Vec<(u8, u16, u16)> = s.ids.iter().map(|&id| (id, s.address, s.length)).collect();
+                let entries: Vec<(u8, u16, u16)> =
+                    s.ids.iter().map(|&id| (id, s.address, s.length)).collect();
                 self.fast_read(&entries, out);
             }
             Instruction::SyncWrite(s) => {
@@ -310,7 +321,8 @@ impl<A: Actuator> Bus<A> {
                 }
             }
             Instruction::FastBulkRead(b) => {
-                let entries: Vec<(u8, u16, u16)> = b.entries().map(|e| (e.id, e.address, e.length)).collect();
+                let entries: Vec<(u8, u16, u16)> =
+                    b.entries().map(|e| (e.id, e.address, e.length)).collect();
                 self.fast_read(&entries, out);
             }
             Instruction::BulkWrite(b) => {
@@ -324,7 +336,11 @@ impl<A: Actuator> Bus<A> {
         }
     }
 
-    fn each(&mut self, live: &[usize], mut f: impl FnMut(&mut Device<A>) -> Result<(), ErrorNumber>) {
+    fn each(
+        &mut self,
+        live: &[usize],
+        mut f: impl FnMut(&mut Device<A>) -> Result<(), ErrorNumber>,
+    ) {
         for &i in live {
             self.slots[i].device.heard();
             let _ = f(&mut self.slots[i].device);
@@ -367,7 +383,8 @@ impl<A: Actuator> Bus<A> {
             }
         }
         let Some(first) = first else { return };
-        let parts: Vec<FastPart> = parts_data.iter().map(|(e, id, d)| FastPart { error: *e, id: *id, data: d }).collect();
+        let parts: Vec<FastPart> =
+            parts_data.iter().map(|(e, id, d)| FastPart { error: *e, id: *id, data: d }).collect();
         let mut bytes = Vec::new();
         FastReply::encode(&parts, &mut bytes);
         let delay = self.slots[first].device.return_delay_s() + self.slots[first].faults.delay_s;

@@ -8,7 +8,9 @@
 
 use dynamixel::control_table::{addr, hardware_error, operating_mode, Access, Area, Item, Range};
 use dynamixel::instruction::{Backup, Clear, FactoryReset, PingReply};
-use dynamixel::units::{BUS_WATCHDOG_S_PER_LSB, CURRENT_A_PER_LSB, RAD_PER_TICK, VELOCITY_RAD_S_PER_LSB};
+use dynamixel::units::{
+    BUS_WATCHDOG_S_PER_LSB, CURRENT_A_PER_LSB, RAD_PER_TICK, VELOCITY_RAD_S_PER_LSB,
+};
 use dynamixel::{ErrorByte, ErrorNumber, Model};
 
 use crate::actuator::Actuator;
@@ -160,7 +162,10 @@ impl<A: Actuator> Device<A> {
     }
 
     pub fn ping_reply(&self) -> PingReply {
-        PingReply { model_number: self.model.model_number(), firmware_version: self.firmware_version }
+        PingReply {
+            model_number: self.model.model_number(),
+            firmware_version: self.firmware_version,
+        }
     }
 
     /// Fills RAM (and EEPROM when asked) with the model's defaults.
@@ -171,7 +176,8 @@ impl<A: Actuator> Device<A> {
                 continue;
             }
             let b = it.default.to_le_bytes();
-            self.mem[it.address as usize..it.end() as usize].copy_from_slice(&b[..it.size as usize]);
+            self.mem[it.address as usize..it.end() as usize]
+                .copy_from_slice(&b[..it.size as usize]);
         }
         self.mem[addr::FIRMWARE_VERSION as usize] = self.firmware_version;
     }
@@ -270,7 +276,9 @@ impl<A: Actuator> Device<A> {
                 let goal = self.value(addr::GOAL_VELOCITY) as f64 * VELOCITY_RAD_S_PER_LSB;
                 self.velocity_loop(goal, dt, limit_a)
             }
-            operating_mode::POSITION | operating_mode::EXTENDED_POSITION | operating_mode::CURRENT_BASED_POSITION => {
+            operating_mode::POSITION
+            | operating_mode::EXTENDED_POSITION
+            | operating_mode::CURRENT_BASED_POSITION => {
                 let goal_rad = self.value(addr::GOAL_POSITION) as f64 * RAD_PER_TICK;
                 let present_rad = self.present_position_ticks() as f64 * RAD_PER_TICK;
                 let kp = self.value(addr::POSITION_P_GAIN) as f64 / 128.0;
@@ -302,12 +310,15 @@ impl<A: Actuator> Device<A> {
         let kvp = self.value(addr::VELOCITY_P_GAIN) as f64 / 128.0;
         let kvi = self.value(addr::VELOCITY_I_GAIN) as f64 / 65536.0 / 1e-3;
         let err = v_ref - self.actuator.true_velocity_rad_s();
-        self.velocity_integral = (self.velocity_integral + err * dt).clamp(-limit_a / kvi.max(1e-9), limit_a / kvi.max(1e-9));
+        self.velocity_integral = (self.velocity_integral + err * dt)
+            .clamp(-limit_a / kvi.max(1e-9), limit_a / kvi.max(1e-9));
         kvp * err + kvi * self.velocity_integral
     }
 
     fn present_position_ticks(&mut self) -> i64 {
-        self.actuator.position_ticks() as i64 + self.turn_offset_ticks + self.value(addr::HOMING_OFFSET)
+        self.actuator.position_ticks() as i64
+            + self.turn_offset_ticks
+            + self.value(addr::HOMING_OFFSET)
     }
 
     /// Copies the plant's present values into the table.
@@ -318,7 +329,8 @@ impl<A: Actuator> Device<A> {
         self.set_value(addr::PRESENT_POSITION, pos.clamp(i32::MIN as i64, i32::MAX as i64));
         self.set_value(addr::PRESENT_VELOCITY, vel);
         self.set_value(addr::PRESENT_CURRENT, cur.clamp(i16::MIN as i64, i16::MAX as i64));
-        let pwm = (cur as f64 / (self.model.spec().stall_current_a / CURRENT_A_PER_LSB) * 885.0).round() as i64;
+        let pwm = (cur as f64 / (self.model.spec().stall_current_a / CURRENT_A_PER_LSB) * 885.0)
+            .round() as i64;
         self.set_value(addr::PRESENT_PWM, pwm.clamp(-885, 885));
         self.set_value(addr::REALTIME_TICK, ((self.time_s * 1000.0) as i64) % 32768);
         let moving = vel.abs() > self.value(addr::MOVING_THRESHOLD);
@@ -326,7 +338,14 @@ impl<A: Actuator> Device<A> {
         self.set_value(addr::PRESENT_INPUT_VOLTAGE, 120);
         self.set_value(addr::PRESENT_TEMPERATURE, 35);
         self.set_value(addr::VELOCITY_TRAJECTORY, 0);
-        self.set_value(addr::POSITION_TRAJECTORY, if self.mode() == operating_mode::CURRENT { 0 } else { self.value(addr::GOAL_POSITION) });
+        self.set_value(
+            addr::POSITION_TRAJECTORY,
+            if self.mode() == operating_mode::CURRENT {
+                0
+            } else {
+                self.value(addr::GOAL_POSITION)
+            },
+        );
     }
 
     // ----- reads and writes -----
@@ -388,7 +407,10 @@ impl<A: Actuator> Device<A> {
         };
         for it in items[..n].iter().flatten() {
             let v = it.decode(&staged[it.address as usize..it.end() as usize]);
-            let is_goal = matches!(it.address, addr::GOAL_PWM | addr::GOAL_CURRENT | addr::GOAL_VELOCITY | addr::GOAL_POSITION);
+            let is_goal = matches!(
+                it.address,
+                addr::GOAL_PWM | addr::GOAL_CURRENT | addr::GOAL_VELOCITY | addr::GOAL_POSITION
+            );
             if is_goal && self.watchdog_expired {
                 return Err(ErrorNumber::DataRangeError);
             }
@@ -412,7 +434,9 @@ impl<A: Actuator> Device<A> {
                 }
                 Range::Between(lo, hi) => {
                     // The position limits apply in Position mode only.
-                    if self.mode() == operating_mode::POSITION && (v < value_in(&staged, lo) || v > value_in(&staged, hi)) {
+                    if self.mode() == operating_mode::POSITION
+                        && (v < value_in(&staged, lo) || v > value_in(&staged, hi))
+                    {
                         return Err(ErrorNumber::DataLimitError);
                     }
                 }
@@ -422,7 +446,10 @@ impl<A: Actuator> Device<A> {
                     }
                 }
             }
-            if it.address == addr::TORQUE_ENABLE && v == 1 && self.hardware_error_status() & self.mem[addr::SHUTDOWN as usize] != 0 {
+            if it.address == addr::TORQUE_ENABLE
+                && v == 1
+                && self.hardware_error_status() & self.mem[addr::SHUTDOWN as usize] != 0
+            {
                 // A shutdown error keeps the torque off until Reboot.
                 return Err(ErrorNumber::ResultFail);
             }

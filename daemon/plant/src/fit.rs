@@ -65,11 +65,25 @@ impl Log {
             return Err(format!("qd_lpf_alpha {qd_lpf_alpha} outside (0, 1]"));
         }
         let mut lines = text.lines();
-        let header: Vec<&str> = lines.next().ok_or("empty log")?.split(',').map(str::trim).collect();
-        let col = |name: &str| header.iter().position(|h| *h == name).ok_or(format!("log has no column `{name}`"));
-        let (ct, cq, cqd, cg, cpc) =
-            (col("t")?, col("q_meas_rad")?, col("qd_meas_rad_s")?, col("goal_current_raw")?, col("present_current_raw")?);
-        let mut log = Log { t: vec![], q: vec![], vel_lsb: vec![], goal_raw: vec![], present_current_raw: vec![] };
+        let header: Vec<&str> =
+            lines.next().ok_or("empty log")?.split(',').map(str::trim).collect();
+        let col = |name: &str| {
+            header.iter().position(|h| *h == name).ok_or(format!("log has no column `{name}`"))
+        };
+        let (ct, cq, cqd, cg, cpc) = (
+            col("t")?,
+            col("q_meas_rad")?,
+            col("qd_meas_rad_s")?,
+            col("goal_current_raw")?,
+            col("present_current_raw")?,
+        );
+        let mut log = Log {
+            t: vec![],
+            q: vec![],
+            vel_lsb: vec![],
+            goal_raw: vec![],
+            present_current_raw: vec![],
+        };
         let mut y_prev = 0.0;
         for (i, line) in lines.enumerate() {
             if line.trim().is_empty() {
@@ -117,7 +131,9 @@ impl Log {
     pub fn current_a(&self, k: usize, drive: Drive) -> f64 {
         match drive {
             Drive::GoalRegister => self.goal_raw[k].round() * CURRENT_A_PER_LSB,
-            Drive::PresentCurrent => self.present_current_raw[(k + 1).min(self.len() - 1)] * CURRENT_A_PER_LSB,
+            Drive::PresentCurrent => {
+                self.present_current_raw[(k + 1).min(self.len() - 1)] * CURRENT_A_PER_LSB
+            }
         }
     }
 }
@@ -161,7 +177,13 @@ pub fn segments(log: &Log, seconds: f64) -> Vec<Segment> {
 /// The model's output angle (rad) and speed (rad/s) at each row of `seg`, noise-free, started at
 /// rest at the logged position of the first row and driven by the logged current. The plant is
 /// advanced in 1 ms chunks, as the virtual device does (each chunk in the model's internal steps).
-pub fn simulate_segment(params: &JointParams, log: &Log, seg: Segment, drive: Drive, out: &mut Vec<(f64, f64)>) {
+pub fn simulate_segment(
+    params: &JointParams,
+    log: &Log,
+    seg: Segment,
+    drive: Drive,
+    out: &mut Vec<(f64, f64)>,
+) {
     out.clear();
     let p = JointParams { position_noise_ticks: 0.0, velocity_noise_lsb: 0.0, ..params.clone() };
     let mut j = Joint::new(p, 0, log.q[seg.start]);
@@ -217,7 +239,12 @@ pub fn evaluate(params: &JointParams, log: &Log, segs: &[Segment], drive: Drive)
         }
     }
     let n1 = n.max(1) as f64;
-    Quality { pos_rmse_rad: (sq / n1).sqrt(), vel_rmse_rad_s: (sv / n1).sqrt(), pos_max_rad: mx, rows: n }
+    Quality {
+        pos_rmse_rad: (sq / n1).sqrt(),
+        vel_rmse_rad_s: (sv / n1).sqrt(),
+        pos_max_rad: mx,
+        rows: n,
+    }
 }
 
 /// Scale of a position error in the cost, rad (1 deg).
@@ -332,7 +359,9 @@ impl Free {
             Free::StribeckVelocity => p.stribeck_velocity_rad_s = e(1e-4, 10.0),
             Free::Viscous => p.viscous_friction_n_m_s_per_rad = e(1e-7, 10.0),
             Free::Gravity => p.gravity_torque_n_m = e(1e-6, 20.0),
-            Free::GravityDown => p.gravity_down_angle_rad = x.clamp(-std::f64::consts::TAU, std::f64::consts::TAU),
+            Free::GravityDown => {
+                p.gravity_down_angle_rad = x.clamp(-std::f64::consts::TAU, std::f64::consts::TAU)
+            }
             Free::Deadband => p.current_deadband_a = e(1e-7, 0.5),
             Free::Lag => p.current_lag_s = e(1e-5, 0.1),
         }
@@ -365,7 +394,13 @@ pub fn coordinates(p: &JointParams, free: &[Free]) -> Vec<f64> {
 /// Nelder-Mead simplex minimisation of `f` from `x0` with initial steps `step`; stops after
 /// `max_evals` evaluations or when the simplex's cost spread falls below `ftol`. Returns the best
 /// point and its cost. Deterministic.
-pub fn nelder_mead(mut f: impl FnMut(&[f64]) -> f64, x0: &[f64], step: &[f64], max_evals: usize, ftol: f64) -> (Vec<f64>, f64) {
+pub fn nelder_mead(
+    mut f: impl FnMut(&[f64]) -> f64,
+    x0: &[f64],
+    step: &[f64],
+    max_evals: usize,
+    ftol: f64,
+) -> (Vec<f64>, f64) {
     let n = x0.len();
     let mut pts: Vec<Vec<f64>> = vec![x0.to_vec()];
     for i in 0..n {
@@ -383,8 +418,11 @@ pub fn nelder_mead(mut f: impl FnMut(&[f64]) -> f64, x0: &[f64], step: &[f64], m
         if (fs[n] - fs[0]).abs() <= ftol * (1.0 + fs[0].abs()) {
             break;
         }
-        let centroid: Vec<f64> = (0..n).map(|d| pts[..n].iter().map(|p| p[d]).sum::<f64>() / n as f64).collect();
-        let along = |t: f64| -> Vec<f64> { (0..n).map(|d| centroid[d] + t * (pts[n][d] - centroid[d])).collect() };
+        let centroid: Vec<f64> =
+            (0..n).map(|d| pts[..n].iter().map(|p| p[d]).sum::<f64>() / n as f64).collect();
+        let along = |t: f64| -> Vec<f64> {
+            (0..n).map(|d| centroid[d] + t * (pts[n][d] - centroid[d])).collect()
+        };
         let xr = along(-1.0);
         let fr = f(&xr);
         evals += 1;

@@ -36,7 +36,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::params::{JointParams, RangeError};
 
 // The register units live in one place, the protocol crate.
-pub use dynamixel::units::{RAD_PER_TICK, TICKS_PER_REV, VELOCITY_RAD_S_PER_LSB as VELOCITY_LSB_RAD_S};
+pub use dynamixel::units::{
+    RAD_PER_TICK, TICKS_PER_REV, VELOCITY_RAD_S_PER_LSB as VELOCITY_LSB_RAD_S,
+};
 
 /// The simulated joint. See the module docs for the model.
 #[derive(Debug, Clone)]
@@ -76,7 +78,11 @@ impl Joint {
     }
 
     /// As [`Joint::new`], returning the range error of invalid parameters.
-    pub fn try_new(params: JointParams, seed: u64, initial_position_rad: f64) -> Result<Joint, RangeError> {
+    pub fn try_new(
+        params: JointParams,
+        seed: u64,
+        initial_position_rad: f64,
+    ) -> Result<Joint, RangeError> {
         params.validate()?;
         let inertia = params.total_inertia_kg_m2();
         let mut j = Joint {
@@ -136,7 +142,8 @@ impl Joint {
         // The small slack keeps e.g. 1 ms / 0.5 ms at exactly two steps despite rounding.
         let n = ((dt_s / step) * (1.0 - 1e-12)).ceil().max(1.0);
         let h = dt_s / n;
-        let lag_keep = if self.p.current_lag_s > 0.0 { (-h / self.p.current_lag_s).exp() } else { 0.0 };
+        let lag_keep =
+            if self.p.current_lag_s > 0.0 { (-h / self.p.current_lag_s).exp() } else { 0.0 };
         let steps = n as u64;
         for _ in 0..steps {
             self.step(h, lag_keep);
@@ -243,13 +250,21 @@ impl Joint {
     /// Present Position: output angle in ticks (4096/rev, multi-turn, q = ticks*2*pi/4096 with
     /// no offset), rounded, with seeded noise. Saturates at the i32 range.
     pub fn position_ticks(&mut self) -> i32 {
-        let noise = if self.p.position_noise_ticks > 0.0 { self.p.position_noise_ticks * self.gauss() } else { 0.0 };
+        let noise = if self.p.position_noise_ticks > 0.0 {
+            self.p.position_noise_ticks * self.gauss()
+        } else {
+            0.0
+        };
         (self.q / RAD_PER_TICK + noise).round() as i32
     }
 
     /// Present Velocity: output speed in 0.229 rpm LSB, rounded, with seeded noise.
     pub fn velocity_lsb(&mut self) -> i32 {
-        let noise = if self.p.velocity_noise_lsb > 0.0 { self.p.velocity_noise_lsb * self.gauss() } else { 0.0 };
+        let noise = if self.p.velocity_noise_lsb > 0.0 {
+            self.p.velocity_noise_lsb * self.gauss()
+        } else {
+            0.0
+        };
         (self.q_dot / VELOCITY_LSB_RAD_S + noise).round() as i32
     }
 

@@ -186,7 +186,10 @@ impl JointParams {
         })?;
         for (key, value) in &table {
             if !KEYS.contains(&key.as_str()) {
-                return Err(ParamsError::UnknownKey { origin: origin.to_string(), key: key.clone() });
+                return Err(ParamsError::UnknownKey {
+                    origin: origin.to_string(),
+                    key: key.clone(),
+                });
             }
             let found = match value {
                 toml::Value::Float(_) | toml::Value::Integer(_) => continue,
@@ -196,14 +199,16 @@ impl JointParams {
                 toml::Value::Array(_) => "an array",
                 toml::Value::Table(_) => "a table",
             };
-            return Err(ParamsError::NotANumber { origin: origin.to_string(), key: key.clone(), found });
+            return Err(ParamsError::NotANumber {
+                origin: origin.to_string(),
+                key: key.clone(),
+                found,
+            });
         }
         // Keys and types are checked above, so this only fails on something unforeseen.
-        let params: JointParams = toml::Value::Table(table)
-            .try_into()
-            .map_err(|e: toml::de::Error| ParamsError::Syntax {
-                origin: origin.to_string(),
-                message: e.to_string(),
+        let params: JointParams =
+            toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| {
+                ParamsError::Syntax { origin: origin.to_string(), message: e.to_string() }
             })?;
         params
             .validate()

@@ -58,7 +58,10 @@ pub fn make_link(link: &Path, target: &Path) -> std::io::Result<()> {
     match std::fs::symlink_metadata(link) {
         Ok(m) if m.file_type().is_symlink() => std::fs::remove_file(link)?,
         Ok(_) => {
-            return Err(std::io::Error::new(ErrorKind::AlreadyExists, format!("{} exists and is not a symlink", link.display())))
+            return Err(std::io::Error::new(
+                ErrorKind::AlreadyExists,
+                format!("{} exists and is not a symlink", link.display()),
+            ))
         }
         Err(_) => {}
     }
@@ -83,7 +86,13 @@ pub struct Server<A> {
 }
 
 impl<A: Actuator> Server<A> {
-    pub fn new(pty: Pty, bus: Bus<A>, line: LineConfig, control: UnixListener, stop: Arc<AtomicBool>) -> std::io::Result<Self> {
+    pub fn new(
+        pty: Pty,
+        bus: Bus<A>,
+        line: LineConfig,
+        control: UnixListener,
+        stop: Arc<AtomicBool>,
+    ) -> std::io::Result<Self> {
         control.set_nonblocking(true)?;
         Ok(Server { pty, bus, line, control, clients: Vec::new(), replies: Vec::new(), stop })
     }
@@ -248,7 +257,9 @@ fn control_inner<A: Actuator>(bus: &mut Bus<A>, line: &str) -> Result<String, St
             let address: u16 = parse("ADDR", w.next())?;
             let len: u16 = parse("LEN", w.next())?;
             let d = bus.device(id).ok_or_else(|| format!("no device with ID {id}"))?;
-            let bytes = d.peek(address, len).ok_or_else(|| format!("{address}+{len} is outside the control table"))?;
+            let bytes = d
+                .peek(address, len)
+                .ok_or_else(|| format!("{address}+{len} is outside the control table"))?;
             let hex: Vec<String> = bytes.iter().map(|b| format!("{b:02X}")).collect();
             Ok(format!("ok {}", hex.join("")))
         }
@@ -285,7 +296,12 @@ fn control_inner<A: Actuator>(bus: &mut Bus<A>, line: &str) -> Result<String, St
 
 /// Applies one fault (`drop RATE`, `corrupt RATE`, `delay_ms MS`, `silent on|off`,
 /// `hwerror NAME|BITS`).
-pub fn apply_fault<A: Actuator>(bus: &mut Bus<A>, id: u8, kind: &str, value: Option<&str>) -> Result<(), String> {
+pub fn apply_fault<A: Actuator>(
+    bus: &mut Bus<A>,
+    id: u8,
+    kind: &str,
+    value: Option<&str>,
+) -> Result<(), String> {
     let slot = bus.slot_mut(id).ok_or_else(|| format!("no device with ID {id}"))?;
     let rate = |v: Option<&str>| -> Result<f64, String> {
         let r: f64 = parse("rate", v)?;
@@ -323,7 +339,11 @@ pub fn apply_fault<A: Actuator>(bus: &mut Bus<A>, id: u8, kind: &str, value: Opt
                 })?;
             slot.device.raise_hardware_error(bits);
         }
-        other => return Err(format!("unknown fault '{other}' (drop, corrupt, delay_ms, silent, hwerror)")),
+        other => {
+            return Err(format!(
+                "unknown fault '{other}' (drop, corrupt, delay_ms, silent, hwerror)"
+            ))
+        }
     }
     Ok(())
 }

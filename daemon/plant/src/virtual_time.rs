@@ -38,7 +38,13 @@ pub struct VirtualPort<A> {
 impl<A: Actuator> VirtualBus<A> {
     pub fn new(bus: Bus<A>) -> Self {
         VirtualBus {
-            shared: Arc::new(Mutex::new(Shared { bus, to_master: VecDeque::with_capacity(4096), reader: None, replies: Vec::new(), now_s: 0.0 })),
+            shared: Arc::new(Mutex::new(Shared {
+                bus,
+                to_master: VecDeque::with_capacity(4096),
+                reader: None,
+                replies: Vec::new(),
+                now_s: 0.0,
+            })),
         }
     }
 
@@ -68,7 +74,11 @@ impl<A: Actuator> VirtualBus<A> {
 }
 
 impl<A: Actuator> AsyncWrite for VirtualPort<A> {
-    fn poll_write(self: Pin<&mut Self>, _cx: &mut Context<'_>, buf: &[u8]) -> Poll<io::Result<usize>> {
+    fn poll_write(
+        self: Pin<&mut Self>,
+        _cx: &mut Context<'_>,
+        buf: &[u8],
+    ) -> Poll<io::Result<usize>> {
         let mut guard = self.shared.lock().unwrap_or_else(|p| p.into_inner());
         let s = &mut *guard;
         s.replies.clear();
@@ -92,7 +102,11 @@ impl<A: Actuator> AsyncWrite for VirtualPort<A> {
 }
 
 impl<A: Actuator> AsyncRead for VirtualPort<A> {
-    fn poll_read(self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<io::Result<()>> {
+    fn poll_read(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<io::Result<()>> {
         let mut s = self.shared.lock().unwrap_or_else(|p| p.into_inner());
         if s.to_master.is_empty() {
             s.reader = Some(cx.waker().clone());

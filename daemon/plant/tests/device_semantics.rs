@@ -13,10 +13,20 @@ use plant::{Bus, Device, Joint, JointParams};
 type Sim = VirtualBus<Joint>;
 
 fn sim(ids: &[u8]) -> (Sim, Master<VirtualPort<Joint>>) {
-    let params = JointParams { position_noise_ticks: 0.0, velocity_noise_lsb: 0.0, ..JointParams::default() };
+    let params = JointParams {
+        position_noise_ticks: 0.0,
+        velocity_noise_lsb: 0.0,
+        ..JointParams::default()
+    };
     let devices = ids
         .iter()
-        .map(|&id| Device::new(id, Model::Xm430W350, Joint::new(params.clone(), id as u64, 140f64.to_radians())))
+        .map(|&id| {
+            Device::new(
+                id,
+                Model::Xm430W350,
+                Joint::new(params.clone(), id as u64, 140f64.to_radians()),
+            )
+        })
         .collect();
     let vb = VirtualBus::new(Bus::new(devices, 7));
     let mut m = Master::new(vb.port(), 1_000_000);
@@ -93,22 +103,49 @@ fn write_checks_ranges_limits_lengths_and_addresses() {
         startup(&mut m, 6).await;
         let err = |r: Result<_, Error>| r.unwrap_err().device_error();
         // Goal Current is limited by Current Limit.
-        assert_eq!(err(m.write_i16(6, addr::GOAL_CURRENT, 1194).await), Some(ErrorNumber::DataLimitError));
-        assert_eq!(err(m.write_i16(6, addr::GOAL_CURRENT, -1194).await), Some(ErrorNumber::DataLimitError));
+        assert_eq!(
+            err(m.write_i16(6, addr::GOAL_CURRENT, 1194).await),
+            Some(ErrorNumber::DataLimitError)
+        );
+        assert_eq!(
+            err(m.write_i16(6, addr::GOAL_CURRENT, -1194).await),
+            Some(ErrorNumber::DataLimitError)
+        );
         m.write_i16(6, addr::GOAL_CURRENT, -1193).await.unwrap();
         // Lower the limit: the goal is checked against the new one.
         m.write_u8(6, addr::TORQUE_ENABLE, 0).await.unwrap();
         m.write_u16(6, addr::CURRENT_LIMIT, 100).await.unwrap();
-        assert_eq!(err(m.write_i16(6, addr::GOAL_CURRENT, 101).await), Some(ErrorNumber::DataLimitError));
-        assert_eq!(err(m.write_u16(6, addr::CURRENT_LIMIT, 1194).await), Some(ErrorNumber::DataRangeError));
+        assert_eq!(
+            err(m.write_i16(6, addr::GOAL_CURRENT, 101).await),
+            Some(ErrorNumber::DataLimitError)
+        );
+        assert_eq!(
+            err(m.write_u16(6, addr::CURRENT_LIMIT, 1194).await),
+            Some(ErrorNumber::DataRangeError)
+        );
         // Operating mode: only defined values.
-        assert_eq!(err(m.write_u8(6, addr::OPERATING_MODE, 2).await), Some(ErrorNumber::DataRangeError));
+        assert_eq!(
+            err(m.write_u8(6, addr::OPERATING_MODE, 2).await),
+            Some(ErrorNumber::DataRangeError)
+        );
         // A short write of a 2-byte item, a write into the middle of an item.
-        assert_eq!(err(m.write(6, addr::GOAL_CURRENT, &[1]).await), Some(ErrorNumber::DataLengthError));
-        assert_eq!(err(m.write(6, addr::GOAL_CURRENT + 1, &[0]).await), Some(ErrorNumber::AccessError));
+        assert_eq!(
+            err(m.write(6, addr::GOAL_CURRENT, &[1]).await),
+            Some(ErrorNumber::DataLengthError)
+        );
+        assert_eq!(
+            err(m.write(6, addr::GOAL_CURRENT + 1, &[0]).await),
+            Some(ErrorNumber::AccessError)
+        );
         // Read-only items and undefined addresses.
-        assert_eq!(err(m.write_u16(6, addr::MODEL_NUMBER, 1).await), Some(ErrorNumber::AccessError));
-        assert_eq!(err(m.write_i16(6, addr::PRESENT_CURRENT, 1).await), Some(ErrorNumber::AccessError));
+        assert_eq!(
+            err(m.write_u16(6, addr::MODEL_NUMBER, 1).await),
+            Some(ErrorNumber::AccessError)
+        );
+        assert_eq!(
+            err(m.write_i16(6, addr::PRESENT_CURRENT, 1).await),
+            Some(ErrorNumber::AccessError)
+        );
         assert_eq!(err(m.write_u8(6, 14, 0).await), Some(ErrorNumber::AccessError));
         let mut b = [0u8; 2];
         assert_eq!(err(m.read(6, 14, &mut b).await), Some(ErrorNumber::AccessError));
@@ -160,7 +197,10 @@ fn bus_watchdog_expiry_stops_the_motor_and_locks_goals_until_cleared() {
         assert!(vb.with(|b| b.device(6).unwrap().output_enabled()));
         // The master goes quiet for 150 ms.
         vb.advance(0.15);
-        assert!(vb.with(|b| !b.device(6).unwrap().output_enabled()), "motor still driven after expiry");
+        assert!(
+            vb.with(|b| !b.device(6).unwrap().output_enabled()),
+            "motor still driven after expiry"
+        );
         assert_eq!(m.read_u8(6, addr::BUS_WATCHDOG).await.unwrap().data as i8, -1);
         let e = m.write_i16(6, addr::GOAL_CURRENT, 0).await.unwrap_err();
         assert_eq!(e.device_error(), Some(ErrorNumber::DataRangeError));
@@ -189,7 +229,10 @@ fn hardware_error_latches_alert_until_reboot() {
         assert_eq!(m.read_u8(6, addr::TORQUE_ENABLE).await.unwrap().data, 0);
         assert!(m.ping(6).await.unwrap().alert);
         let e = m.write_u8(6, addr::TORQUE_ENABLE, 1).await.unwrap_err();
-        assert!(matches!(e, Error::Device { number: ErrorNumber::ResultFail, alert: true, .. }), "{e}");
+        assert!(
+            matches!(e, Error::Device { number: ErrorNumber::ResultFail, alert: true, .. }),
+            "{e}"
+        );
         m.reboot(6).await.unwrap();
         let r = m.read_u8(6, addr::HARDWARE_ERROR_STATUS).await.unwrap();
         assert!(!r.alert);
@@ -226,7 +269,15 @@ fn corrupted_and_dropped_replies_are_typed_errors_and_the_master_stays_usable() 
                     ok += 1;
                 }
                 Err(e) => {
-                    assert!(matches!(e.kind(), dynamixel::ErrorKind::Corrupt | dynamixel::ErrorKind::Timeout | dynamixel::ErrorKind::Unexpected), "{e}");
+                    assert!(
+                        matches!(
+                            e.kind(),
+                            dynamixel::ErrorKind::Corrupt
+                                | dynamixel::ErrorKind::Timeout
+                                | dynamixel::ErrorKind::Unexpected
+                        ),
+                        "{e}"
+                    );
                     bad += 1;
                 }
             }
@@ -283,7 +334,10 @@ fn group_instructions_over_two_devices() {
         // A missing device spoils the fast read; the plain one fails with a timeout for it.
         let mut d = [0u8; 30];
         assert!(m.fast_sync_read(PRESENT_BLOCK.0, 10, &[1, 2, 3], &mut d).await.is_err());
-        assert!(matches!(m.sync_read(PRESENT_BLOCK.0, 10, &[1, 2, 3], &mut d).await, Err(Error::Timeout { id: 3, .. })));
+        assert!(matches!(
+            m.sync_read(PRESENT_BLOCK.0, 10, &[1, 2, 3], &mut d).await,
+            Err(Error::Timeout { id: 3, .. })
+        ));
         let mut d = [0u8; 20];
         m.fast_sync_read(PRESENT_BLOCK.0, 10, &ids, &mut d).await.unwrap();
     });
@@ -293,7 +347,10 @@ fn group_instructions_over_two_devices() {
 fn reg_write_action_factory_reset_clear_backup() {
     let (vb, mut m) = sim(&[6]);
     rt().block_on(async {
-        assert_eq!(m.action(6).await.unwrap_err().device_error(), Some(ErrorNumber::InstructionError));
+        assert_eq!(
+            m.action(6).await.unwrap_err().device_error(),
+            Some(ErrorNumber::InstructionError)
+        );
         m.reg_write(6, addr::LED, &[1]).await.unwrap();
         assert_eq!(m.read_u8(6, addr::REGISTERED_INSTRUCTION).await.unwrap().data, 1);
         assert_eq!(m.read_u8(6, addr::LED).await.unwrap().data, 0);
@@ -311,7 +368,9 @@ fn reg_write_action_factory_reset_clear_backup() {
         m.set_return_delay(250);
 
         // Clear the multi-turn count while stopped: Present Position back to one turn.
-        vb.with(|b| b.device_mut(6).unwrap().actuator_mut().set_position(3.0 * std::f64::consts::TAU + 1.0));
+        vb.with(|b| {
+            b.device_mut(6).unwrap().actuator_mut().set_position(3.0 * std::f64::consts::TAU + 1.0)
+        });
         vb.advance(0.01);
         assert!(m.read_i32(6, addr::PRESENT_POSITION).await.unwrap().data > 4096);
         m.clear(6, dynamixel::instruction::Clear::MultiTurn).await.unwrap();

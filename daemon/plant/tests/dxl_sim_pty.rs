@@ -55,7 +55,11 @@ impl DxlSim {
     }
 
     fn terminate(mut self) -> std::process::ExitStatus {
-        nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.child.id() as i32), nix::sys::signal::Signal::SIGTERM).unwrap();
+        nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(self.child.id() as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        )
+        .unwrap();
         self.child.wait().unwrap()
     }
 }
@@ -83,7 +87,13 @@ fn master(link: &Path) -> Master<tokio_serial::SerialStream> {
 async fn startup(m: &mut Master<tokio_serial::SerialStream>, id: u8) {
     let found = dynamixel::sequence::identify(m, id, Some(Model::Xm430W350)).await.unwrap();
     assert!(!found.alert);
-    dynamixel::sequence::enter_current_mode(m, id, dynamixel::sequence::CurrentMode { return_delay: 0, bus_watchdog: 5 }).await.unwrap();
+    dynamixel::sequence::enter_current_mode(
+        m,
+        id,
+        dynamixel::sequence::CurrentMode { return_delay: 0, bus_watchdog: 5 },
+    )
+    .await
+    .unwrap();
 }
 
 async fn present(m: &mut Master<tokio_serial::SerialStream>) -> PresentBlock {
@@ -191,7 +201,16 @@ fn bad_command_line_is_refused_with_a_reason() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--model XM999"));
     let out = Command::new(env!("CARGO_BIN_EXE_dxl-sim"))
-        .args(["--link", "/tmp/never-created-dxl", "--id", "6", "--model", "XM430-W350", "--baud", "12345"])
+        .args([
+            "--link",
+            "/tmp/never-created-dxl",
+            "--id",
+            "6",
+            "--model",
+            "XM430-W350",
+            "--baud",
+            "12345",
+        ])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));

@@ -17,11 +17,16 @@ const HEADLINE_VEL_RMSE: f64 = 0.11;
 const PURE_VEL_RMSE: f64 = 0.065;
 
 fn data(name: &str) -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/companion/data/best_results/raw/")).join(name)
+    PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/data/companion/data/best_results/raw/"
+    ))
+    .join(name)
 }
 
 fn fitted() -> JointParams {
-    JointParams::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/plant/ned3pro-wrist.toml")).unwrap()
+    JointParams::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/plant/ned3pro-wrist.toml"))
+        .unwrap()
 }
 
 fn log(which: (&str, f64)) -> (Log, Vec<Segment>) {
@@ -58,8 +63,15 @@ fn log_parsing_recovers_integer_registers() {
 fn fitted_plant_reproduces_both_logs_and_defaults_do_not() {
     let p = fitted();
     let d = JointParams::default();
-    let stays_put = JointParams { torque_constant_n_m_per_a: 0.01, static_friction_n_m: 4.0, ..JointParams::default() };
-    for (which, pos_bound, vel_bound) in [(HEADLINE_LOG, HEADLINE_POS_RMSE_DEG, HEADLINE_VEL_RMSE), (PURE_LOG, PURE_POS_RMSE_DEG, PURE_VEL_RMSE)] {
+    let stays_put = JointParams {
+        torque_constant_n_m_per_a: 0.01,
+        static_friction_n_m: 4.0,
+        ..JointParams::default()
+    };
+    for (which, pos_bound, vel_bound) in [
+        (HEADLINE_LOG, HEADLINE_POS_RMSE_DEG, HEADLINE_VEL_RMSE),
+        (PURE_LOG, PURE_POS_RMSE_DEG, PURE_VEL_RMSE),
+    ] {
         let (l, segs) = log(which);
         let q = fit::evaluate(&p, &l, &segs, Drive::GoalRegister);
         let qd = fit::evaluate(&d, &l, &segs, Drive::GoalRegister);
@@ -72,11 +84,30 @@ fn fitted_plant_reproduces_both_logs_and_defaults_do_not() {
             qd.pos_rmse_deg(),
             q0.pos_rmse_deg()
         );
-        assert!(q.pos_rmse_deg() < pos_bound, "{}: position RMSE {:.3} deg >= {pos_bound}", which.0, q.pos_rmse_deg());
-        assert!(q.vel_rmse_rad_s < vel_bound, "{}: velocity RMSE {:.4} >= {vel_bound}", which.0, q.vel_rmse_rad_s);
+        assert!(
+            q.pos_rmse_deg() < pos_bound,
+            "{}: position RMSE {:.3} deg >= {pos_bound}",
+            which.0,
+            q.pos_rmse_deg()
+        );
+        assert!(
+            q.vel_rmse_rad_s < vel_bound,
+            "{}: velocity RMSE {:.4} >= {vel_bound}",
+            which.0,
+            q.vel_rmse_rad_s
+        );
         // Better than predicting no motion at all, and the datasheet defaults are far worse.
-        assert!(q.pos_rmse_deg() < 0.6 * q0.pos_rmse_deg(), "{}: no better than stays-put", which.0);
-        assert!(qd.pos_rmse_deg() > 5.0 * q.pos_rmse_deg(), "{}: defaults {:.3} deg not markedly worse", which.0, qd.pos_rmse_deg());
+        assert!(
+            q.pos_rmse_deg() < 0.6 * q0.pos_rmse_deg(),
+            "{}: no better than stays-put",
+            which.0
+        );
+        assert!(
+            qd.pos_rmse_deg() > 5.0 * q.pos_rmse_deg(),
+            "{}: defaults {:.3} deg not markedly worse",
+            which.0,
+            qd.pos_rmse_deg()
+        );
     }
 }
 
@@ -89,10 +120,17 @@ fn fitted_file_keeps_datasheet_values() {
     assert_eq!(p.rail_stall_current_a, d.rail_stall_current_a);
     assert_eq!(p.rail_no_load_speed_rad_s, d.rail_no_load_speed_rad_s);
     // Every key is in the file, each preceded by a comment.
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/plant/ned3pro-wrist.toml")).unwrap();
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../config/plant/ned3pro-wrist.toml"
+    ))
+    .unwrap();
     let lines: Vec<&str> = text.lines().collect();
     for k in plant::params::KEYS {
-        let i = lines.iter().position(|l| l.starts_with(&format!("{k} ="))).unwrap_or_else(|| panic!("{k} missing"));
+        let i = lines
+            .iter()
+            .position(|l| l.starts_with(&format!("{k} =")))
+            .unwrap_or_else(|| panic!("{k} missing"));
         assert!(i > 0 && lines[i - 1].starts_with('#'), "{k} has no comment");
     }
 }
@@ -107,7 +145,12 @@ fn nelder_mead_finds_a_quadratic_minimum() {
 
 #[test]
 fn apply_and_coordinates_round_trip() {
-    let p = JointParams { gravity_torque_n_m: 0.1, gravity_down_angle_rad: 2.4, link_inertia_kg_m2: 0.0, ..JointParams::default() };
+    let p = JointParams {
+        gravity_torque_n_m: 0.1,
+        gravity_down_angle_rad: 2.4,
+        link_inertia_kg_m2: 0.0,
+        ..JointParams::default()
+    };
     let free = fit::ALL_FREE;
     let x = fit::coordinates(&p, &free);
     let back = fit::apply(&p, &free, &x);

@@ -92,7 +92,10 @@ fn config_file_matches_defaults() {
     // Every key is present in the file (each value commented with its source).
     let text = std::fs::read_to_string(config_path()).unwrap();
     for k in KEYS {
-        assert!(text.lines().any(|l| l.starts_with(&format!("{k} ="))), "{k} missing from the file");
+        assert!(
+            text.lines().any(|l| l.starts_with(&format!("{k} ="))),
+            "{k} missing from the file"
+        );
     }
 }
 
@@ -126,8 +129,11 @@ fn serialised_keys_are_the_key_list() {
 
 #[test]
 fn partial_file_takes_defaults_and_integers_are_accepted() {
-    let p = JointParams::from_toml_str("gravity_torque_n_m = 1\nviscous_friction_n_m_s_per_rad = 0.02\n", "p.toml")
-        .unwrap();
+    let p = JointParams::from_toml_str(
+        "gravity_torque_n_m = 1\nviscous_friction_n_m_s_per_rad = 0.02\n",
+        "p.toml",
+    )
+    .unwrap();
     assert_eq!(p.gravity_torque_n_m, 1.0);
     assert_eq!(p.viscous_friction_n_m_s_per_rad, 0.02);
     assert_eq!(p.coulomb_friction_n_m, JointParams::default().coulomb_friction_n_m);
@@ -135,7 +141,11 @@ fn partial_file_takes_defaults_and_integers_are_accepted() {
 
 #[test]
 fn unknown_key_refused_naming_file_and_key() {
-    let e = JointParams::from_toml_str("coulomb_friction_n_m = 0.01\nfriction = 0.1\n", "plant/bad.toml").unwrap_err();
+    let e = JointParams::from_toml_str(
+        "coulomb_friction_n_m = 0.01\nfriction = 0.1\n",
+        "plant/bad.toml",
+    )
+    .unwrap_err();
     assert!(matches!(e, ParamsError::UnknownKey { .. }), "{e:?}");
     assert_eq!(e.key(), Some("friction"));
     let msg = e.to_string();
@@ -161,7 +171,10 @@ fn out_of_range_refused_naming_key_and_range() {
         assert!(matches!(e, ParamsError::OutOfRange { .. }), "{text}: {e:?}");
         assert_eq!(e.key(), Some(*key), "{text}");
         let msg = e.to_string();
-        assert!(msg.contains("range.toml") && msg.contains(key) && msg.contains("allowed ["), "{msg}");
+        assert!(
+            msg.contains("range.toml") && msg.contains(key) && msg.contains("allowed ["),
+            "{msg}"
+        );
     }
     // The range is printed.
     let e = JointParams::from_toml_str("integration_step_s = 0.002", "r.toml").unwrap_err();
@@ -280,7 +293,8 @@ fn steady_state_velocity_is_drive_minus_coulomb_over_viscous() {
         j.set_current_command(i);
         run(&mut j, 4.0, |_| {});
         let i_eff = i.signum() * (i.abs() - p.current_deadband_a);
-        let want = i.signum() * (p.torque_constant_n_m_per_a * i_eff.abs() - p.coulomb_friction_n_m) / b;
+        let want =
+            i.signum() * (p.torque_constant_n_m_per_a * i_eff.abs() - p.coulomb_friction_n_m) / b;
         let got = j.true_velocity_rad_s();
         assert!(close(got, want, 0.01), "{i_ma} mA b={b}: got {got} want {want}");
         assert!(close(j.present_current_a(), i_eff, 1e-9));
@@ -341,7 +355,11 @@ fn current_follows_command_with_first_order_lag() {
     j.set_current_command(0.1);
     j.advance(2e-3); // one time constant
     let target = 0.1 - p.current_deadband_a;
-    assert!(close(j.present_current_a(), target * (1.0 - (-1.0f64).exp()), 1e-9), "{}", j.present_current_a());
+    assert!(
+        close(j.present_current_a(), target * (1.0 - (-1.0f64).exp()), 1e-9),
+        "{}",
+        j.present_current_a()
+    );
     j.advance(20e-3);
     assert!(close(j.present_current_a(), target, 1e-4));
     // Dead band: a command inside it gives no current.
@@ -353,7 +371,9 @@ fn current_follows_command_with_first_order_lag() {
 #[test]
 fn gravity_pulls_toward_the_configured_down_angle() {
     // (down angle, start) -> expected direction of the first motion
-    for (down, start, dir) in [(0.0, 0.5, -1.0), (0.0, -0.5, 1.0), (1.0, 0.5, 1.0), (-2.0, 0.0, -1.0), (3.0, 3.5, -1.0)] {
+    for (down, start, dir) in
+        [(0.0, 0.5, -1.0), (0.0, -0.5, 1.0), (1.0, 0.5, 1.0), (-2.0, 0.0, -1.0), (3.0, 3.5, -1.0)]
+    {
         let p = JointParams { gravity_torque_n_m: 0.3, gravity_down_angle_rad: down, ..quiet() };
         let tau_s = p.static_friction_n_m;
         let mut j = Joint::new(p, 2, start);
@@ -487,7 +507,11 @@ fn velocity_register_quantisation() {
 
 #[test]
 fn measurement_noise_has_the_configured_spread() {
-    let p = JointParams { position_noise_ticks: 1.0, velocity_noise_lsb: 2.0, ..JointParams::default() };
+    let p = JointParams {
+        position_noise_ticks: 1.0,
+        velocity_noise_lsb: 2.0,
+        ..JointParams::default()
+    };
     let mut j = Joint::new(p, 11, 100.0 * RAD_PER_TICK);
     let n = 20000;
     let (mut sp, mut spp, mut sv, mut svv) = (0.0, 0.0, 0.0, 0.0);
@@ -565,7 +589,8 @@ fn set_position_resets_motion() {
 
 #[test]
 fn advance_does_not_allocate() {
-    let mut j = Joint::new(JointParams { gravity_torque_n_m: 0.1, ..JointParams::default() }, 1, 0.3);
+    let mut j =
+        Joint::new(JointParams { gravity_torque_n_m: 0.1, ..JointParams::default() }, 1, 0.3);
     j.set_current_command(60.0 * MA);
     j.advance(1e-3);
     let before = allocs();
@@ -579,7 +604,8 @@ fn advance_does_not_allocate() {
 
 #[test]
 fn advance_cost_per_control_period() {
-    let mut j = Joint::new(JointParams { gravity_torque_n_m: 0.1, ..JointParams::default() }, 1, 0.3);
+    let mut j =
+        Joint::new(JointParams { gravity_torque_n_m: 0.1, ..JointParams::default() }, 1, 0.3);
     let n = 2000;
     let t0 = Instant::now();
     for k in 0..n {
@@ -604,7 +630,8 @@ fn advance_cost_per_control_period() {
 /// Valid parameters anywhere in their ranges (biased towards the small end by cubing, with the
 /// range ends themselves included).
 fn arb_params() -> impl Strategy<Value = JointParams> {
-    let frac = prop_oneof![1 => Just(0.0), 1 => Just(1.0), 6 => (0.0..1.0f64).prop_map(|x| x * x * x)];
+    let frac =
+        prop_oneof![1 => Just(0.0), 1 => Just(1.0), 6 => (0.0..1.0f64).prop_map(|x| x * x * x)];
     proptest::collection::vec(frac, KEYS.len()).prop_map(|fr| {
         let mut p = JointParams::default();
         for (i, f) in fr.iter().enumerate() {

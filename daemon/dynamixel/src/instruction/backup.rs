@@ -18,7 +18,10 @@ impl Backup {
             return Err(ParamError::length("Control Table Backup", "5", p.len()));
         }
         if p[1..] != KEY {
-            return Err(ParamError::new("Control Table Backup", "wrong key (expected 43 54 52 4C)"));
+            return Err(ParamError::new(
+                "Control Table Backup",
+                "wrong key (expected 43 54 52 4C)",
+            ));
         }
         match p[0] {
             0x01 => Ok(Backup::Store),

@@ -43,7 +43,11 @@ impl<'a> BulkRead<'a> {
     }
 
     pub fn entries(&self) -> impl Iterator<Item = BulkReadEntry> + 'a {
-        self.records.chunks_exact(5).map(|c| BulkReadEntry { id: c[0], address: u16_at(c, 1), length: u16_at(c, 3) })
+        self.records.chunks_exact(5).map(|c| BulkReadEntry {
+            id: c[0],
+            address: u16_at(c, 1),
+            length: u16_at(c, 3),
+        })
     }
 
     pub fn write_params(&self, w: &mut PacketWriter<'_>) {

@@ -23,14 +23,23 @@ impl<'a> BulkWrite<'a> {
         let mut rest = p;
         while !rest.is_empty() {
             if rest.len() < 5 {
-                return Err(ParamError::new("Bulk Write", format!("truncated record header ({} bytes)", rest.len())));
+                return Err(ParamError::new(
+                    "Bulk Write",
+                    format!("truncated record header ({} bytes)", rest.len()),
+                ));
             }
             let len = u16_at(rest, 3) as usize;
             if len == 0 || rest.len() < 5 + len {
-                return Err(ParamError::new("Bulk Write", format!("record for ID {} declares {len} data bytes", rest[0])));
+                return Err(ParamError::new(
+                    "Bulk Write",
+                    format!("record for ID {} declares {len} data bytes", rest[0]),
+                ));
             }
             if rest[0] > MAX_DEVICE_ID {
-                return Err(ParamError::new("Bulk Write", format!("invalid device ID {}", rest[0])));
+                return Err(ParamError::new(
+                    "Bulk Write",
+                    format!("invalid device ID {}", rest[0]),
+                ));
             }
             rest = &rest[5 + len..];
         }
@@ -45,7 +54,8 @@ impl<'a> BulkWrite<'a> {
                 return None;
             }
             let len = (u16_at(rest, 3) as usize).min(rest.len() - 5);
-            let e = BulkWriteEntry { id: rest[0], address: u16_at(rest, 1), data: &rest[5..5 + len] };
+            let e =
+                BulkWriteEntry { id: rest[0], address: u16_at(rest, 1), data: &rest[5..5 + len] };
             rest = &rest[5 + len..];
             Some(e)
         })

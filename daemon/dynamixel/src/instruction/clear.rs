@@ -17,7 +17,9 @@ impl Clear {
     pub fn decode(p: &[u8]) -> Result<Self, ParamError> {
         match p {
             [0x01, k @ ..] if k == KEY => Ok(Clear::MultiTurn),
-            [_, k @ ..] if k.len() == 4 && k != KEY => Err(ParamError::new("Clear", "wrong key (expected 44 58 4C 22)")),
+            [_, k @ ..] if k.len() == 4 && k != KEY => {
+                Err(ParamError::new("Clear", "wrong key (expected 44 58 4C 22)"))
+            }
             [o, _, _, _, _] => Err(ParamError::new("Clear", format!("undefined option {o:#04x}"))),
             _ => Err(ParamError::length("Clear", "5", p.len())),
         }

@@ -55,8 +55,20 @@ pub fn is_defined(c: u8) -> bool {
     use code::*;
     matches!(
         c,
-        PING | READ | WRITE | REG_WRITE | ACTION | FACTORY_RESET | REBOOT | CLEAR | CONTROL_TABLE_BACKUP
-            | SYNC_READ | SYNC_WRITE | FAST_SYNC_READ | BULK_READ | BULK_WRITE | FAST_BULK_READ
+        PING | READ
+            | WRITE
+            | REG_WRITE
+            | ACTION
+            | FACTORY_RESET
+            | REBOOT
+            | CLEAR
+            | CONTROL_TABLE_BACKUP
+            | SYNC_READ
+            | SYNC_WRITE
+            | FAST_SYNC_READ
+            | BULK_READ
+            | BULK_WRITE
+            | FAST_BULK_READ
     )
 }
 
@@ -146,11 +158,17 @@ impl<'a> Instruction<'a> {
             CONTROL_TABLE_BACKUP => Backup::decode(params).map(Instruction::ControlTableBackup),
             SYNC_READ => SyncRead::decode("Sync Read", params).map(Instruction::SyncRead),
             SYNC_WRITE => SyncWrite::decode(params).map(Instruction::SyncWrite),
-            FAST_SYNC_READ => SyncRead::decode("Fast Sync Read", params).map(Instruction::FastSyncRead),
+            FAST_SYNC_READ => {
+                SyncRead::decode("Fast Sync Read", params).map(Instruction::FastSyncRead)
+            }
             BULK_READ => BulkRead::decode("Bulk Read", params).map(Instruction::BulkRead),
             BULK_WRITE => BulkWrite::decode(params).map(Instruction::BulkWrite),
-            FAST_BULK_READ => BulkRead::decode("Fast Bulk Read", params).map(Instruction::FastBulkRead),
-            other => Err(ParamError::new("instruction", format!("undefined instruction {other:#04x}"))),
+            FAST_BULK_READ => {
+                BulkRead::decode("Fast Bulk Read", params).map(Instruction::FastBulkRead)
+            }
+            other => {
+                Err(ParamError::new("instruction", format!("undefined instruction {other:#04x}")))
+            }
         }
     }
 

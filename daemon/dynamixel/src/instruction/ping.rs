@@ -13,7 +13,9 @@ pub struct PingReply {
 impl PingReply {
     pub fn decode(params: &[u8]) -> Result<Self, ParamError> {
         match params {
-            [l, h, fw] => Ok(PingReply { model_number: u16::from_le_bytes([*l, *h]), firmware_version: *fw }),
+            [l, h, fw] => {
+                Ok(PingReply { model_number: u16::from_le_bytes([*l, *h]), firmware_version: *fw })
+            }
             _ => Err(ParamError::length("Ping reply", "3", params.len())),
         }
     }

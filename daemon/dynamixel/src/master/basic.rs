@@ -27,12 +27,19 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
         check_unicast(id)?;
         self.encode(id, Instruction::Ping);
         let alert = self.transact_one(id, 3).await?;
-        let data = PingReply::decode(self.reply.params()).map_err(|_| Error::ReplyLength { id, expected: 3, received: self.reply.params().len() })?;
+        let data = PingReply::decode(self.reply.params()).map_err(|_| Error::ReplyLength {
+            id,
+            expected: 3,
+            received: self.reply.params().len(),
+        })?;
         Ok(Response { id, alert, data })
     }
 
     /// Broadcast Ping: every device that answers within `window`, in order of arrival.
-    pub async fn broadcast_ping(&mut self, window: std::time::Duration) -> Result<Vec<Response<PingReply>>> {
+    pub async fn broadcast_ping(
+        &mut self,
+        window: std::time::Duration,
+    ) -> Result<Vec<Response<PingReply>>> {
         self.encode(BROADCAST_ID, Instruction::Ping);
         self.send().await?;
         let deadline = Instant::now() + window;
@@ -55,7 +62,8 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
     /// Read `buf.len()` bytes from `address`.
     pub async fn read(&mut self, id: u8, address: u16, buf: &mut [u8]) -> Result<Response<()>> {
         check_unicast(id)?;
-        let length = u16::try_from(buf.len()).map_err(|_| Error::InvalidRequest("read length over 65535".into()))?;
+        let length = u16::try_from(buf.len())
+            .map_err(|_| Error::InvalidRequest("read length over 65535".into()))?;
         self.encode(id, Instruction::Read(Read { address, length }));
         let alert = self.transact_one(id, buf.len()).await?;
         buf.copy_from_slice(self.reply.params());
@@ -111,7 +119,13 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
         self.write_inner(code::REG_WRITE, id, address, data).await
     }
 
-    async fn write_inner(&mut self, inst: u8, id: u8, address: u16, data: &[u8]) -> Result<Response<()>> {
+    async fn write_inner(
+        &mut self,
+        inst: u8,
+        id: u8,
+        address: u16,
+        data: &[u8],
+    ) -> Result<Response<()>> {
         if id != BROADCAST_ID {
             check_unicast(id)?;
         }
@@ -119,7 +133,8 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
             return Err(Error::InvalidRequest("write of no data".into()));
         }
         let w = Write { address, data };
-        let instruction = if inst == code::WRITE { Instruction::Write(w) } else { Instruction::RegWrite(w) };
+        let instruction =
+            if inst == code::WRITE { Instruction::Write(w) } else { Instruction::RegWrite(w) };
         self.encode(id, instruction);
         self.transact_ack(id).await
     }

@@ -44,7 +44,13 @@ fn check_ids(ids: &[u8]) -> Result<()> {
 impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
     /// Sync Read of `length` bytes at `address` from each of `ids`; `data` receives them
     /// concatenated in the order of `ids` (`ids.len() * length` bytes).
-    pub async fn sync_read(&mut self, address: u16, length: u16, ids: &[u8], data: &mut [u8]) -> Result<Alerts> {
+    pub async fn sync_read(
+        &mut self,
+        address: u16,
+        length: u16,
+        ids: &[u8],
+        data: &mut [u8],
+    ) -> Result<Alerts> {
         self.group_read_prepare(ids, length, data.len())?;
         self.tx.clear();
         Instruction::SyncRead(SyncRead { address, length, ids }).encode(BROADCAST_ID, &mut self.tx);
@@ -54,17 +60,30 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
 
     /// Fast Sync Read: one combined reply. A missing device spoils it: fall back to
     /// [`Master::sync_read`].
-    pub async fn fast_sync_read(&mut self, address: u16, length: u16, ids: &[u8], data: &mut [u8]) -> Result<Alerts> {
+    pub async fn fast_sync_read(
+        &mut self,
+        address: u16,
+        length: u16,
+        ids: &[u8],
+        data: &mut [u8],
+    ) -> Result<Alerts> {
         self.group_read_prepare(ids, length, data.len())?;
         self.tx.clear();
-        Instruction::FastSyncRead(SyncRead { address, length, ids }).encode(BROADCAST_ID, &mut self.tx);
+        Instruction::FastSyncRead(SyncRead { address, length, ids })
+            .encode(BROADCAST_ID, &mut self.tx);
         let sent = self.send().await?;
         self.collect_fast(ids.iter().map(|&id| (id, length as usize)), sent, data).await
     }
 
     /// Sync Write of `length` bytes at `address`: `data` holds each device's bytes in the order
     /// of `ids`. No reply.
-    pub async fn sync_write(&mut self, address: u16, length: u16, ids: &[u8], data: &[u8]) -> Result<()> {
+    pub async fn sync_write(
+        &mut self,
+        address: u16,
+        length: u16,
+        ids: &[u8],
+        data: &[u8],
+    ) -> Result<()> {
         check_ids(ids)?;
         if length == 0 || data.len() != ids.len() * length as usize {
             return Err(Error::InvalidRequest(format!(
@@ -74,7 +93,11 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
             )));
         }
         self.tx.clear();
-        let mut w = PacketWriter::instruction(BROADCAST_ID, crate::instruction::code::SYNC_WRITE, &mut self.tx);
+        let mut w = PacketWriter::instruction(
+            BROADCAST_ID,
+            crate::instruction::code::SYNC_WRITE,
+            &mut self.tx,
+        );
         w.u16(address).u16(length);
         for (id, chunk) in ids.iter().zip(data.chunks_exact(length as usize)) {
             w.byte(*id).bytes(chunk);
@@ -85,14 +108,22 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
     }
 
     /// Bulk Read: `data` receives each entry's bytes concatenated in entry order.
-    pub async fn bulk_read(&mut self, entries: &[BulkReadEntry], data: &mut [u8]) -> Result<Alerts> {
+    pub async fn bulk_read(
+        &mut self,
+        entries: &[BulkReadEntry],
+        data: &mut [u8],
+    ) -> Result<Alerts> {
         self.bulk_read_prepare(entries, data.len(), false)?;
         let sent = self.send().await?;
         self.collect_separate(entries.iter().map(|e| (e.id, e.length as usize)), sent, data).await
     }
 
     /// Fast Bulk Read: one combined reply.
-    pub async fn fast_bulk_read(&mut self, entries: &[BulkReadEntry], data: &mut [u8]) -> Result<Alerts> {
+    pub async fn fast_bulk_read(
+        &mut self,
+        entries: &[BulkReadEntry],
+        data: &mut [u8],
+    ) -> Result<Alerts> {
         self.bulk_read_prepare(entries, data.len(), true)?;
         let sent = self.send().await?;
         self.collect_fast(entries.iter().map(|e| (e.id, e.length as usize)), sent, data).await
@@ -105,14 +136,21 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
         }
         for (i, e) in entries.iter().enumerate() {
             if e.id > MAX_DEVICE_ID || e.data.is_empty() || e.data.len() > u16::MAX as usize {
-                return Err(Error::InvalidRequest(format!("bulk write entry {i} (ID {}) is invalid", e.id)));
+                return Err(Error::InvalidRequest(format!(
+                    "bulk write entry {i} (ID {}) is invalid",
+                    e.id
+                )));
             }
             if entries[..i].iter().any(|x| x.id == e.id) {
                 return Err(Error::InvalidRequest(format!("ID {} listed twice", e.id)));
             }
         }
         self.tx.clear();
-        let mut w = PacketWriter::instruction(BROADCAST_ID, crate::instruction::code::BULK_WRITE, &mut self.tx);
+        let mut w = PacketWriter::instruction(
+            BROADCAST_ID,
+            crate::instruction::code::BULK_WRITE,
+            &mut self.tx,
+        );
         for e in entries {
             w.byte(e.id).u16(e.address).u16(e.data.len() as u16).bytes(e.data);
         }
@@ -132,7 +170,12 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
         Ok(())
     }
 
-    fn bulk_read_prepare(&mut self, entries: &[BulkReadEntry], data_len: usize, fast: bool) -> Result<()> {
+    fn bulk_read_prepare(
+        &mut self,
+        entries: &[BulkReadEntry],
+        data_len: usize,
+        fast: bool,
+    ) -> Result<()> {
         let mut ids = [0u8; 253];
         if entries.is_empty() || entries.len() > ids.len() {
             return Err(Error::InvalidRequest(format!("{} bulk read entries", entries.len())));
@@ -146,10 +189,16 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
         check_ids(&ids[..entries.len()])?;
         let total: usize = entries.iter().map(|e| e.length as usize).sum();
         if total != data_len {
-            return Err(Error::InvalidRequest(format!("buffer of {data_len} bytes for {total} bytes of bulk read")));
+            return Err(Error::InvalidRequest(format!(
+                "buffer of {data_len} bytes for {total} bytes of bulk read"
+            )));
         }
         self.tx.clear();
-        let inst = if fast { crate::instruction::code::FAST_BULK_READ } else { crate::instruction::code::BULK_READ };
+        let inst = if fast {
+            crate::instruction::code::FAST_BULK_READ
+        } else {
+            crate::instruction::code::BULK_READ
+        };
         let mut w = PacketWriter::instruction(BROADCAST_ID, inst, &mut self.tx);
         for e in entries {
             w.bytes(&e.to_bytes());

@@ -54,7 +54,12 @@ impl Timing {
 
     /// Deadline for `replies` status packets of `reply_params` parameter bytes each (worst-case
     /// stuffing) after a request of `request_bytes` on the wire.
-    pub fn reply_deadline(&self, request_bytes: usize, replies: usize, reply_params: usize) -> Duration {
+    pub fn reply_deadline(
+        &self,
+        request_bytes: usize,
+        replies: usize,
+        reply_params: usize,
+    ) -> Duration {
         // Error byte + params, each stuffing adding at most one byte per three.
         let body = 2 + reply_params + reply_params.div_ceil(3);
         let reply_bytes = wire_len(body) * replies;
@@ -185,7 +190,12 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
     /// Waits for the next status packet until `deadline` and copies it into `self.reply`.
     /// Instruction packets (an adapter's echo of our own request) are skipped.
     /// `expected_id` `None` accepts any device (broadcast ping).
-    async fn recv_status(&mut self, expected_id: Option<u8>, deadline: Instant, started: Instant) -> Result<()> {
+    async fn recv_status(
+        &mut self,
+        expected_id: Option<u8>,
+        deadline: Instant,
+        started: Instant,
+    ) -> Result<()> {
         loop {
             while let Some(frame) = self.decoder.next_frame() {
                 let frame = match frame {
@@ -238,7 +248,11 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Master<T> {
 
     fn check_reply_len(&self, expected: usize) -> Result<()> {
         if self.reply.params().len() != expected {
-            return Err(Error::ReplyLength { id: self.reply.id, expected, received: self.reply.params().len() });
+            return Err(Error::ReplyLength {
+                id: self.reply.id,
+                expected,
+                received: self.reply.params().len(),
+            });
         }
         Ok(())
     }

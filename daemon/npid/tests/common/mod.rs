@@ -12,7 +12,8 @@ pub fn companion(rel: &str) -> PathBuf {
 }
 
 pub fn headline_log() -> npid::replay::Log {
-    let text = std::fs::read_to_string(companion("data/best_results/raw/nuss_break_c12a_300.csv")).unwrap();
+    let text = std::fs::read_to_string(companion("data/best_results/raw/nuss_break_c12a_300.csv"))
+        .unwrap();
     npid::replay::Log::parse(&text).unwrap()
 }
 

@@ -17,7 +17,11 @@ impl Args {
             if k == "--bench" {
                 continue;
             }
-            assert!(known.contains(&k.as_str()), "unknown argument {k} (known: {})", known.join(" "));
+            assert!(
+                known.contains(&k.as_str()),
+                "unknown argument {k} (known: {})",
+                known.join(" ")
+            );
             let val = it.next().unwrap_or_else(|| panic!("{k} needs a value"));
             v.push((k, val));
         }
@@ -27,7 +31,8 @@ impl Args {
         self.0.iter().rev().find(|(key, _)| key == k).map(|(_, v)| v.as_str())
     }
     pub fn or<T: std::str::FromStr>(&self, k: &str, default: T) -> T {
-        self.get(k).map_or(default, |v| v.parse().unwrap_or_else(|_| panic!("{k}: cannot parse `{v}`")))
+        self.get(k)
+            .map_or(default, |v| v.parse().unwrap_or_else(|_| panic!("{k}: cannot parse `{v}`")))
     }
     pub fn string(&self, k: &str, default: &str) -> String {
         self.get(k).unwrap_or(default).to_string()
@@ -41,7 +46,12 @@ pub fn us(ns: u64) -> String {
 
 /// The `RESULT` line: the lateness of `s` in the fields cyclictest's line has (mode, interval_us,
 /// samples, p50_us, p99_us, p999_us, max_us), its overrun counts, then `extra` pairs.
-pub fn result_line(mode: &str, interval_us: u64, s: &CycleStats, extra: &[(String, String)]) -> String {
+pub fn result_line(
+    mode: &str,
+    interval_us: u64,
+    s: &CycleStats,
+    extra: &[(String, String)],
+) -> String {
     let l = s.lateness.summary();
     let mut line = format!(
         "RESULT mode={} interval_us={} samples={} p50_us={} p99_us={} p999_us={} max_us={} mean_us={:.1} \

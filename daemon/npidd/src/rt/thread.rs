@@ -213,7 +213,8 @@ fn rlimit(resource: libc::__rlimit_resource_t) -> Option<u64> {
 /// `mlockall(MCL_CURRENT | MCL_FUTURE)`, done at most once per process; later calls return the
 /// first call's outcome.
 pub fn lock_memory() -> Result<(), RtWarning> {
-    let r = *MEMLOCK.get_or_init(|| mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE));
+    let r =
+        *MEMLOCK.get_or_init(|| mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE));
     r.map_err(|errno| RtWarning::MemoryLockRefused {
         errno,
         rlimit_memlock: rlimit(libc::RLIMIT_MEMLOCK),
@@ -229,7 +230,8 @@ pub fn hold_cpu_dma_latency(us: u32) -> Result<u32, RtWarning> {
     let r = DMA_LATENCY.get_or_init(|| {
         use std::io::Write;
         let err = |e: std::io::Error| Errno::from_raw(e.raw_os_error().unwrap_or(libc::EIO));
-        let mut f = std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency").map_err(err)?;
+        let mut f =
+            std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency").map_err(err)?;
         f.write_all(&(us.min(i32::MAX as u32) as i32).to_ne_bytes()).map_err(err)?;
         Ok((f, us))
     });
@@ -285,7 +287,9 @@ fn policy_of(p: ThreadSchedulePolicy) -> Policy {
     use thread_priority::NormalThreadSchedulePolicy as N;
     match p {
         ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo) => Policy::Fifo,
-        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::RoundRobin) => Policy::RoundRobin,
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::RoundRobin) => {
+            Policy::RoundRobin
+        }
         ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Deadline) => Policy::Deadline,
         ThreadSchedulePolicy::Normal(N::Other) => Policy::Other,
         ThreadSchedulePolicy::Normal(N::Batch) => Policy::Batch,
@@ -321,7 +325,10 @@ fn set_fifo(priority: u8) -> Result<(), RtWarning> {
     let fifo = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
     // SAFETY: plain queries.
     let (min, max) = unsafe {
-        (libc::sched_get_priority_min(libc::SCHED_FIFO), libc::sched_get_priority_max(libc::SCHED_FIFO))
+        (
+            libc::sched_get_priority_min(libc::SCHED_FIFO),
+            libc::sched_get_priority_max(libc::SCHED_FIFO),
+        )
     };
     let invalid = RtWarning::InvalidPriority { requested: priority, min, max };
     if !(min..=max).contains(&(priority as i32)) || min < 1 {

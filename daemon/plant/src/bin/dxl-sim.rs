@@ -20,7 +20,11 @@ use plant::pty::{self, LineConfig, Pty, Server};
 use plant::{Bus, Device, Joint, JointParams};
 
 #[derive(Parser, Debug)]
-#[command(name = "dxl-sim", version, about = "A virtual DYNAMIXEL (Protocol 2.0) bus on a pseudo-terminal")]
+#[command(
+    name = "dxl-sim",
+    version,
+    about = "A virtual DYNAMIXEL (Protocol 2.0) bus on a pseudo-terminal"
+)]
 struct Cli {
     /// Path of the symlink to create to the PTY (the port a master opens).
     #[arg(long)]
@@ -83,7 +87,10 @@ struct DeviceConfig {
 const DEFAULT_INITIAL_DEG: f64 = 140.0;
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
@@ -96,7 +103,8 @@ fn main() -> ExitCode {
 
 fn load_file_config(path: &Path) -> Result<FileConfig, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut c: FileConfig = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut c: FileConfig =
+        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     // Plant paths are relative to the config file's folder.
     let dir = path.parent().unwrap_or(Path::new("."));
     if let Some(p) = c.plant.as_mut() {
@@ -140,21 +148,35 @@ fn run(cli: Cli) -> Result<(), String> {
     let mut specs: Vec<(u8, Model, Option<PathBuf>, f64)> = Vec::new();
     if !cli.ids.is_empty() {
         if !(cli.models.len() == 1 || cli.models.len() == cli.ids.len()) {
-            return Err(format!("{} --id but {} --model: give one --model for all, or one per --id", cli.ids.len(), cli.models.len()));
+            return Err(format!(
+                "{} --id but {} --model: give one --model for all, or one per --id",
+                cli.ids.len(),
+                cli.models.len()
+            ));
         }
         for (k, &id) in cli.ids.iter().enumerate() {
             let name = &cli.models[if cli.models.len() == 1 { 0 } else { k }];
-            let model = Model::from_name(name).ok_or_else(|| format!("--model {name}: unknown (XM430-W350, XM430-W210, XH430-W350, XH430-W210)"))?;
+            let model = Model::from_name(name).ok_or_else(|| {
+                format!("--model {name}: unknown (XM430-W350, XM430-W210, XH430-W350, XH430-W210)")
+            })?;
             specs.push((id, model, plant_default.clone(), initial_default));
         }
     } else {
         for d in &file.device {
-            let model = Model::from_name(&d.model).ok_or_else(|| format!("device {}: unknown model '{}'", d.id, d.model))?;
-            specs.push((d.id, model, d.plant.clone().or(plant_default.clone()), d.initial_deg.unwrap_or(initial_default)));
+            let model = Model::from_name(&d.model)
+                .ok_or_else(|| format!("device {}: unknown model '{}'", d.id, d.model))?;
+            specs.push((
+                d.id,
+                model,
+                d.plant.clone().or(plant_default.clone()),
+                d.initial_deg.unwrap_or(initial_default),
+            ));
         }
     }
     if specs.is_empty() {
-        return Err("no devices: give --id and --model, or a --config with [[device]] tables".into());
+        return Err(
+            "no devices: give --id and --model, or a --config with [[device]] tables".into()
+        );
     }
     let mut devices = Vec::new();
     for (k, (id, model, plant_file, initial_deg)) in specs.iter().enumerate() {
@@ -165,7 +187,8 @@ fn run(cli: Cli) -> Result<(), String> {
             return Err(format!("--id {id} given twice"));
         }
         let params = plant_for(*model, plant_file.as_deref())?;
-        let joint = Joint::try_new(params, seed.wrapping_add(*id as u64), initial_deg.to_radians()).map_err(|e| e.to_string())?;
+        let joint = Joint::try_new(params, seed.wrapping_add(*id as u64), initial_deg.to_radians())
+            .map_err(|e| e.to_string())?;
         let mut dev = Device::new(*id, *model, joint);
         dev.set_baud_code(baud_code);
         devices.push(dev);
@@ -173,22 +196,31 @@ fn run(cli: Cli) -> Result<(), String> {
     let mut bus = Bus::new(devices, seed);
     for f in &cli.faults {
         let mut w = f.split_whitespace();
-        let id: u8 = w.next().and_then(|s| s.parse().ok()).ok_or_else(|| format!("--fault '{f}': expected 'ID KIND [VALUE]'"))?;
+        let id: u8 = w
+            .next()
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| format!("--fault '{f}': expected 'ID KIND [VALUE]'"))?;
         let kind = w.next().ok_or_else(|| format!("--fault '{f}': missing KIND"))?;
-        pty::apply_fault(&mut bus, id, kind, w.next()).map_err(|e| format!("--fault '{f}': {e}"))?;
+        pty::apply_fault(&mut bus, id, kind, w.next())
+            .map_err(|e| format!("--fault '{f}': {e}"))?;
     }
     let interbyte = cli.interbyte_timeout_ms.or(file.interbyte_timeout_ms).unwrap_or(1.5);
     if !(0.1..=1000.0).contains(&interbyte) {
         return Err(format!("--interbyte-timeout-ms {interbyte}: outside 0.1..=1000"));
     }
-    let line = LineConfig { baud, pace: cli.pace || file.pace.unwrap_or(false), interbyte_timeout: Duration::from_secs_f64(interbyte / 1000.0) };
+    let line = LineConfig {
+        baud,
+        pace: cli.pace || file.pace.unwrap_or(false),
+        interbyte_timeout: Duration::from_secs_f64(interbyte / 1000.0),
+    };
 
     let pty = Pty::open().map_err(|e| format!("cannot open a pseudo-terminal: {e}"))?;
     let slave = pty.slave_path.clone();
     pty::make_link(&cli.link, &slave).map_err(|e| format!("--link {}: {e}", cli.link.display()))?;
     let ctl_path = pty::control_path(&cli.link);
     let _ = std::fs::remove_file(&ctl_path);
-    let control = UnixListener::bind(&ctl_path).map_err(|e| format!("{}: {e}", ctl_path.display()))?;
+    let control =
+        UnixListener::bind(&ctl_path).map_err(|e| format!("{}: {e}", ctl_path.display()))?;
     pty::stop_on_signals().map_err(|e| format!("signal handlers: {e}"))?;
     let stop = Arc::new(AtomicBool::new(false));
     let mut server = Server::new(pty, bus, line, control, stop).map_err(|e| e.to_string())?;

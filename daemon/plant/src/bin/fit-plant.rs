@@ -9,7 +9,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use plant::fit::{self, Drive, Free, Log, Quality, Segment, ALL_FREE, DEFAULT_FREE, HEADLINE_LOG, PURE_LOG, SEGMENT_S};
+use plant::fit::{
+    self, Drive, Free, Log, Quality, Segment, ALL_FREE, DEFAULT_FREE, HEADLINE_LOG, PURE_LOG,
+    SEGMENT_S,
+};
 use plant::JointParams;
 
 #[derive(Parser)]
@@ -50,7 +53,11 @@ struct Args {
 static VEL_SCALE: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
 
 fn cost(q: &Quality) -> f64 {
-    fit::cost_with(q, fit::COST_POS_SCALE_RAD, *VEL_SCALE.get().unwrap_or(&fit::COST_VEL_SCALE_RAD_S))
+    fit::cost_with(
+        q,
+        fit::COST_POS_SCALE_RAD,
+        *VEL_SCALE.get().unwrap_or(&fit::COST_VEL_SCALE_RAD_S),
+    )
 }
 
 fn start_point() -> JointParams {
@@ -66,9 +73,18 @@ fn start_point() -> JointParams {
     }
 }
 
-fn fit(base: &JointParams, free: &[Free], log: &Log, segs: &[Segment], drive: Drive, evals: usize, x0: &[f64]) -> (Vec<f64>, f64) {
+fn fit(
+    base: &JointParams,
+    free: &[Free],
+    log: &Log,
+    segs: &[Segment],
+    drive: Drive,
+    evals: usize,
+    x0: &[f64],
+) -> (Vec<f64>, f64) {
     let f = |x: &[f64]| cost(&fit::evaluate(&fit::apply(base, free, x), log, segs, drive));
-    let step: Vec<f64> = free.iter().map(|f| if *f == Free::GravityDown { 0.1 } else { 0.5 }).collect();
+    let step: Vec<f64> =
+        free.iter().map(|f| if *f == Free::GravityDown { 0.1 } else { 0.5 }).collect();
     let (mut x, mut c) = fit::nelder_mead(f, x0, &step, evals, 1e-9);
     // Restarts from the best point with a fresh simplex (Nelder-Mead stalls on stick-slip costs).
     for r in 0..3 {
@@ -86,7 +102,14 @@ fn fit(base: &JointParams, free: &[Free], log: &Log, segs: &[Segment], drive: Dr
 
 /// Deterministic random search over a physically plausible box (in fit coordinates); returns the
 /// best point. The stick-slip cost has many local minima, so the local fit starts from here.
-fn global_search(base: &JointParams, free: &[Free], log: &Log, segs: &[Segment], drive: Drive, samples: usize) -> Vec<f64> {
+fn global_search(
+    base: &JointParams,
+    free: &[Free],
+    log: &Log,
+    segs: &[Segment],
+    drive: Drive,
+    samples: usize,
+) -> Vec<f64> {
     let bounds = |f: Free| -> (f64, f64) {
         match f {
             Free::Inertia => (1e-4f64.ln(), 2e-2f64.ln()),
@@ -109,10 +132,13 @@ fn global_search(base: &JointParams, free: &[Free], log: &Log, segs: &[Segment],
     };
     let mut best = (fit::coordinates(base, free), f64::INFINITY);
     for _ in 0..samples {
-        let x: Vec<f64> = free.iter().map(|&f| {
-            let (lo, hi) = bounds(f);
-            lo + (hi - lo) * uni()
-        }).collect();
+        let x: Vec<f64> = free
+            .iter()
+            .map(|&f| {
+                let (lo, hi) = bounds(f);
+                lo + (hi - lo) * uni()
+            })
+            .collect();
         let c = cost(&fit::evaluate(&fit::apply(base, free, &x), log, segs, drive));
         if c < best.1 {
             best = (x, c);
@@ -168,7 +194,13 @@ fn main() -> ExitCode {
     };
     let hs = fit::segments(&head, a.segment);
     let ps = fit::segments(&pure, a.segment);
-    println!("headline: {} rows, {} segments; pure: {} rows, {} segments", head.len(), hs.len(), pure.len(), ps.len());
+    println!(
+        "headline: {} rows, {} segments; pure: {} rows, {} segments",
+        head.len(),
+        hs.len(),
+        pure.len(),
+        ps.len()
+    );
     let d = JointParams::default();
     let dq_h = fit::evaluate(&d, &head, &hs, drive);
     let dq_p = fit::evaluate(&d, &pure, &ps, drive);
@@ -176,7 +208,11 @@ fn main() -> ExitCode {
     println!("{}", show("defaults, pure    ", &dq_p));
     let zero_motion = |log: &Log, segs: &[Segment]| {
         // The trivial model "stays where it started" (a floor the fit must beat).
-        let p = JointParams { torque_constant_n_m_per_a: 0.01, static_friction_n_m: 4.0, ..JointParams::default() };
+        let p = JointParams {
+            torque_constant_n_m_per_a: 0.01,
+            static_friction_n_m: 4.0,
+            ..JointParams::default()
+        };
         fit::evaluate(&p, log, segs, drive)
     };
     println!("{}", show("stays-put, headline", &zero_motion(&head, &hs)));
@@ -247,7 +283,11 @@ fn main() -> ExitCode {
 
     // The file.
     let mut s = String::new();
-    let drive_name = if a.present_current { "Present Current of the next row" } else { "Goal Current register round(goal_current_raw)" };
+    let drive_name = if a.present_current {
+        "Present Current of the next row"
+    } else {
+        "Goal Current register round(goal_current_raw)"
+    };
     let _ = writeln!(s, "# Plant (joint model) parameters FITTED to the NED3 Pro wrist (joint 6, XM430-W350 at 12 V),");
     let _ = writeln!(s, "# current-control mode. Read by `plant::params::JointParams::load` (npid sim --plant FILE).");
     let _ = writeln!(s, "# WRITTEN BY `cargo run --release -p plant --bin fit-plant` (daemon/plant/src/bin/fit-plant.rs,");
@@ -255,8 +295,15 @@ fn main() -> ExitCode {
     let _ = writeln!(s, "#");
     let _ = writeln!(s, "# Data: shared/data/companion/data/best_results/raw/nuss_break_c12a_300.csv (fit, {} rows, {} segments)", head.len(), hs.len());
     let _ = writeln!(s, "# and nussbaum_compare_pure_300.csv (validation, {} rows, {} segments). Open loop, driven by the", pure.len(), ps.len());
-    let _ = writeln!(s, "# {drive_name}, multiple shooting: each ~{} s segment restarts at rest", a.segment);
-    let _ = writeln!(s, "# at the logged position of a row whose Present Velocity is 0. Cost (pos RMSE/1 deg)^2 +");
+    let _ = writeln!(
+        s,
+        "# {drive_name}, multiple shooting: each ~{} s segment restarts at rest",
+        a.segment
+    );
+    let _ = writeln!(
+        s,
+        "# at the logged position of a row whose Present Velocity is 0. Cost (pos RMSE/1 deg)^2 +"
+    );
     let _ = writeln!(s, "# (vel RMSE/{} LSB)^2 against Present Position and the Present Velocity register (recovered from", a.vel_scale_lsb);
     let _ = writeln!(s, "# the filtered qd_meas_rad_s). Nelder-Mead in log coordinates with restarts. Uncertainty: sd over");
     let _ = writeln!(s, "# {} bootstrap refits resampling headline segments with replacement; also the value fitted on the", a.bootstrap);
@@ -270,12 +317,23 @@ fn main() -> ExitCode {
         let _ = writeln!(s, "# bursts, but the breakaway TIMES are not predictable open-loop from the logged current, and a");
         let _ = writeln!(s, "# stick-slip model that mistimes a burst costs more (squared error) than a smooth model that");
         let _ = writeln!(s, "# averages it. Stick-slip minima exist (e.g. tau_c 0.019, tau_s 0.032 N*m, b 0.013 found with 1 s");
-        let _ = writeln!(s, "# segments) but reproduce the logs worse on both. So this file is the best open-loop");
+        let _ = writeln!(
+            s,
+            "# segments) but reproduce the logs worse on both. So this file is the best open-loop"
+        );
         let _ = writeln!(s, "# average predictor, not a model of the stick-slip itself.");
     }
     let _ = writeln!(s, "#");
-    let _ = writeln!(s, "# Fit quality (model true position/speed vs log, first row of each segment excluded):");
-    for (n, q) in [("datasheet defaults, headline", &dq_h), ("datasheet defaults, pure", &dq_p), ("this file, headline (fit)", &fq_h), ("this file, pure (validation)", &fq_p)] {
+    let _ = writeln!(
+        s,
+        "# Fit quality (model true position/speed vs log, first row of each segment excluded):"
+    );
+    for (n, q) in [
+        ("datasheet defaults, headline", &dq_h),
+        ("datasheet defaults, pure", &dq_p),
+        ("this file, headline (fit)", &fq_h),
+        ("this file, pure (validation)", &fq_p),
+    ] {
         let _ = writeln!(s, "#   {}", show(n, q));
     }
     let _ = writeln!(s);
@@ -293,21 +351,69 @@ fn main() -> ExitCode {
     };
     line(&mut s, "torque_constant_n_m_per_a", best.torque_constant_n_m_per_a, "DATASHEET (kept): stall 4.1 N*m / 2.3 A = 1.7826 N*m/A. Only torque/inertia and torque/friction ratios are identifiable with k_t fixed.");
     line(&mut s, "reflected_inertia_kg_m2", best.reflected_inertia_kg_m2, &format!("Total inertia about the output (link inertia folded in, only the sum is identifiable). {}", fitted(Free::Inertia)));
-    line(&mut s, "link_inertia_kg_m2", best.link_inertia_kg_m2, "0: folded into reflected_inertia_kg_m2 by the fit.");
+    line(
+        &mut s,
+        "link_inertia_kg_m2",
+        best.link_inertia_kg_m2,
+        "0: folded into reflected_inertia_kg_m2 by the fit.",
+    );
     line(&mut s, "coulomb_friction_n_m", best.coulomb_friction_n_m, &fitted(Free::Coulomb));
     line(&mut s, "static_friction_n_m", best.static_friction_n_m, &fitted(Free::StaticExcess));
-    line(&mut s, "stribeck_velocity_rad_s", best.stribeck_velocity_rad_s, &format!("{} 1 LSB = 0.024 rad/s; poorly identified at 24 Hz.", fitted(Free::StribeckVelocity)));
-    line(&mut s, "viscous_friction_n_m_s_per_rad", best.viscous_friction_n_m_s_per_rad, &fitted(Free::Viscous));
-    line(&mut s, "current_lag_s", best.current_lag_s, &format!("{} Well below the 41.7 ms sample: poorly identified.", fitted(Free::Lag)));
+    line(
+        &mut s,
+        "stribeck_velocity_rad_s",
+        best.stribeck_velocity_rad_s,
+        &format!(
+            "{} 1 LSB = 0.024 rad/s; poorly identified at 24 Hz.",
+            fitted(Free::StribeckVelocity)
+        ),
+    );
+    line(
+        &mut s,
+        "viscous_friction_n_m_s_per_rad",
+        best.viscous_friction_n_m_s_per_rad,
+        &fitted(Free::Viscous),
+    );
+    line(
+        &mut s,
+        "current_lag_s",
+        best.current_lag_s,
+        &format!("{} Well below the 41.7 ms sample: poorly identified.", fitted(Free::Lag)),
+    );
     line(&mut s, "current_deadband_a", best.current_deadband_a, &format!("{} Cross-check: Present Current vs the previous Goal register is ~0.4-0.5 LSB below the goal for |goal| >= 2 LSB and ~0.2-0.35 LSB at |goal| = 1 LSB (both logs).", fitted(Free::Deadband)));
     line(&mut s, "gravity_torque_n_m", best.gravity_torque_n_m, &format!("Restoring load m*g*l (gravity of the wrist/tool and/or cable spring: with zero current the joint drifts towards the down angle from both sides in both logs). {}", fitted(Free::Gravity)));
-    line(&mut s, "gravity_down_angle_rad", best.gravity_down_angle_rad, &format!("{} ({:.2} deg, {:.0} ticks; the logs cover 128-153 deg.)", fitted(Free::GravityDown), best.gravity_down_angle_rad.to_degrees(), best.gravity_down_angle_rad / plant::model::RAD_PER_TICK));
+    line(
+        &mut s,
+        "gravity_down_angle_rad",
+        best.gravity_down_angle_rad,
+        &format!(
+            "{} ({:.2} deg, {:.0} ticks; the logs cover 128-153 deg.)",
+            fitted(Free::GravityDown),
+            best.gravity_down_angle_rad.to_degrees(),
+            best.gravity_down_angle_rad / plant::model::RAD_PER_TICK
+        ),
+    );
     line(&mut s, "backlash_rad", best.backlash_rad, "DATASHEET (kept): 15 arcmin = 0.25 deg.");
     line(&mut s, "position_noise_ticks", 0.2, "ESTIMATE (kept from the defaults; not fitted): at rest the logged position is steady to the tick.");
     line(&mut s, "velocity_noise_lsb", 0.3, "ESTIMATE (kept from the defaults; not fitted).");
-    line(&mut s, "integration_step_s", best.integration_step_s, "Model step (default 2 kHz); the fit simulated at this step.");
-    line(&mut s, "rail_stall_current_a", best.rail_stall_current_a, "DATASHEET (kept): stall current 2.3 A at 12 V (never reached: the logs stay below 40 mA).");
-    line(&mut s, "rail_no_load_speed_rad_s", best.rail_no_load_speed_rad_s, "DATASHEET (kept): 46 rpm at 12 V.");
+    line(
+        &mut s,
+        "integration_step_s",
+        best.integration_step_s,
+        "Model step (default 2 kHz); the fit simulated at this step.",
+    );
+    line(
+        &mut s,
+        "rail_stall_current_a",
+        best.rail_stall_current_a,
+        "DATASHEET (kept): stall current 2.3 A at 12 V (never reached: the logs stay below 40 mA).",
+    );
+    line(
+        &mut s,
+        "rail_no_load_speed_rad_s",
+        best.rail_no_load_speed_rad_s,
+        "DATASHEET (kept): 46 rpm at 12 V.",
+    );
     if let Err(e) = JointParams::from_toml_str(&s, "generated") {
         eprintln!("fit-plant: generated file does not load: {e}");
         return ExitCode::FAILURE;
