@@ -45,7 +45,7 @@ except ImportError:  # pragma: no cover - exercised when run with the system pyt
         os.environ["NPID_IPC_REEXEC"] = "1"
         os.execv(str(_venv_python), [str(_venv_python), str(_HERE), *sys.argv[1:]])
 
-DETAIL_LEN = 96
+DETAIL_LEN = 240
 ALL_JOINTS = 0xFF
 
 # ---------------------------------------------------------------------------------------------
@@ -67,8 +67,11 @@ REFERENCE_SHAPE = ["Config", "Sine", "Step", "Hold", "External"]
 EVENT_KIND = [
     "RunStarted", "RunEnded", "GuardTrip", "OverrunBurst", "BusFault", "BusRecovered",
     "ClientCommand", "DaemonStarted", "DaemonStopping", "TripCleared", "ParamsChanged",
-    "SetpointRefused",
+    "SetpointRefused", "ForeignWrite", "UnexpectedMotion", "SafeStateUnverified",
+    "SafeStateVerified", "ForeignOpener", "BusLost",
 ]
+LINK_STATE = ["Up", "Down"]
+SAFE_CHECK = ["NotApplicable", "Verified", "Unverified"]
 # ParamKey: id -> config name (id 0 is never valid)
 PARAM_KEYS = {
     1: "gamma_link", 2: "k_delta", 3: "zeta0", 4: "zeta_leak", 5: "zeta_soft", 6: "tail_kd",
@@ -106,7 +109,7 @@ STATE_F64_FIELDS = [
 
 
 class State(ctypes.Structure):
-    """npid::State.v1: one sample per cycle per joint."""
+    """npid::State.v2: one sample per cycle per joint."""
 
     _fields_ = (
         [("seq", _U64), ("run_id", _U64), ("t_mono_ns", _U64)]
@@ -125,13 +128,20 @@ class State(ctypes.Structure):
             ("run_state", ctypes.c_uint8),
             ("trip_reason", ctypes.c_uint8),
             ("alert", ctypes.c_uint8),
+            ("device_goal_current", ctypes.c_int16),
+            ("device_torque_enable", ctypes.c_uint8),
+            ("device_bus_watchdog", ctypes.c_uint8),
+            ("link", ctypes.c_uint8),
+            ("safe", ctypes.c_uint8),
+            ("_reserved", ctypes.c_uint8 * 2),
         ]
     )
-    ENUMS = {"run_state": RUN_STATE, "trip_reason": TRIP_REASON}
+    ENUMS = {"run_state": RUN_STATE, "trip_reason": TRIP_REASON, "link": LINK_STATE,
+             "safe": SAFE_CHECK}
 
     @staticmethod
     def type_name():
-        return "npid::State.v1"
+        return "npid::State.v2"
 
 
 class Setpoint(ctypes.Structure):
@@ -146,8 +156,8 @@ class Setpoint(ctypes.Structure):
 
 
 class Event(ctypes.Structure):
-    """npid::Event.v1. `reason` is a TripReason for GuardTrip/RunEnded/BusFault/SetpointRefused,
-    a ControlKind for ClientCommand, 0 otherwise."""
+    """npid::Event.v2. `reason` is a TripReason for GuardTrip/RunEnded/TripCleared, a
+    RefusalReason for SetpointRefused, a ControlKind for ClientCommand, 0 otherwise."""
 
     _fields_ = [
         ("seq", _U64),
@@ -164,7 +174,7 @@ class Event(ctypes.Structure):
 
     @staticmethod
     def type_name():
-        return "npid::Event.v1"
+        return "npid::Event.v2"
 
 
 class Timing(ctypes.Structure):
@@ -186,9 +196,9 @@ class Timing(ctypes.Structure):
 
 
 # Sizes fixed by the Rust compile-time assertions.
-assert ctypes.sizeof(State) == 256 and ctypes.alignment(State) == 8
+assert ctypes.sizeof(State) == 264 and ctypes.alignment(State) == 8
 assert ctypes.sizeof(Setpoint) == 24
-assert ctypes.sizeof(Event) == 136 and ctypes.alignment(Event) == 8
+assert ctypes.sizeof(Event) == 40 + DETAIL_LEN and ctypes.alignment(Event) == 8
 assert ctypes.sizeof(Timing) == 120
 
 
@@ -214,8 +224,10 @@ def to_dict(msg):
         out[name] = v
     if isinstance(msg, Event):
         kind = out["kind"]
-        if kind in ("GuardTrip", "RunEnded", "BusFault", "SetpointRefused"):
+        if kind in ("GuardTrip", "RunEnded", "TripCleared"):
             out["reason"] = enum_name(TRIP_REASON, msg.reason)
+        elif kind == "SetpointRefused":
+            out["reason"] = enum_name(REFUSAL_REASON, msg.reason)
         elif kind == "ClientCommand":
             out["reason"] = enum_name(CONTROL_KIND, msg.reason)
     return out

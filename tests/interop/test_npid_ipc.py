@@ -150,7 +150,7 @@ def test_state_script_exits_1_when_the_service_is_absent():
 
 def test_ctypes_layout_matches_rust():
     S = npid_ipc.State
-    assert ctypes.sizeof(S) == 256 and ctypes.alignment(S) == 8
+    assert ctypes.sizeof(S) == 264 and ctypes.alignment(S) == 8
     # the same offsets as the Rust layout test (daemon/ipc/tests/contract.rs)
     assert S.seq.offset == 0
     assert S.t_run_s.offset == 24
@@ -161,11 +161,14 @@ def test_ctypes_layout_matches_rust():
     assert S.goal_current_register.offset == 248
     assert S.saturated.offset == 252
     assert S.alert.offset == 255
+    assert S.device_goal_current.offset == 256
+    assert S.device_torque_enable.offset == 258
+    assert S.link.offset == 260 and S.safe.offset == 261
     E = npid_ipc.Event
-    assert ctypes.sizeof(E) == 136
+    assert ctypes.sizeof(E) == 280
     assert E.kind.offset == 32 and E.detail.offset == 40
-    assert npid_ipc.State.type_name() == "npid::State.v1"
-    assert npid_ipc.Event.type_name() == "npid::Event.v1"
+    assert npid_ipc.State.type_name() == "npid::State.v2"
+    assert npid_ipc.Event.type_name() == "npid::Event.v2"
 
 
 def test_foreign_subscriber_reads_state_with_the_ctypes_type(daemon):

@@ -9,7 +9,6 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use dynamixel::master::serial;
-use dynamixel::Master;
 use ipc::{ControlRequest, ReferenceSpec};
 use npidd::config::DaemonConfig;
 use npidd::rt::{ring, stats};
@@ -85,10 +84,10 @@ fn steady_state_cycles_do_not_allocate() {
     let rt = std::thread::spawn(move || {
         let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
         runtime.block_on(async move {
-            let mut m = Master::new(serial::open(&port, 1_000_000).unwrap(), 1_000_000);
-            m.set_margin(Duration::from_millis(50));
-            let mut runner = Runner::new(cfg, m, ports, None);
-            runner.safe_all().await.unwrap();
+            let opener =
+                Box::new(move || serial::open(&port, 1_000_000).map_err(|e| e.to_string()));
+            let mut runner = Runner::new(cfg, opener, ports, None);
+            runner.connect().await.unwrap();
             COUNT_HERE.with(|c| c.set(true));
             runner.run(Some(Box::new(plan))).await
         })
@@ -121,7 +120,7 @@ fn steady_state_cycles_do_not_allocate() {
     let after = ALLOCS.load(Ordering::Relaxed);
     let c1 = health.cycles.load(Ordering::Relaxed);
     health.stop.store(true, Ordering::Relaxed);
-    assert_eq!(rt.join().unwrap(), npidd::exit::OK);
+    assert_eq!(rt.join().unwrap().code, npidd::exit::OK);
     assert!(c1 - c0 >= 150);
     assert_eq!(
         after - before,

@@ -89,29 +89,50 @@ pub struct StartArgs {
     #[arg(long, value_enum)]
     pub shape: Option<Shape>,
     /// Sine amplitude, deg.
-    #[arg(long, value_name = "A", allow_negative_numbers = true)]
+    #[arg(long, value_name = "A", allow_negative_numbers = true, value_parser = finite)]
     pub amplitude_deg: Option<f64>,
     /// Sine frequency, Hz.
-    #[arg(long, value_name = "F")]
+    #[arg(long, value_name = "F", value_parser = finite)]
     pub frequency_hz: Option<f64>,
-    /// Run duration, s.
-    #[arg(long, value_name = "S")]
+    /// Run duration, s: 0 = as configured, `inf` = until stopped.
+    #[arg(long, value_name = "S", value_parser = duration)]
     pub duration: Option<f64>,
     /// Step size, deg.
-    #[arg(long, value_name = "D", allow_negative_numbers = true)]
+    #[arg(long, value_name = "D", allow_negative_numbers = true, value_parser = finite)]
     pub step_deg: Option<f64>,
     /// Time of the step after the start, s.
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", value_parser = finite)]
     pub step_time: Option<f64>,
     /// Centre of the motion, deg.
-    #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
+    #[arg(long, value_name = "DEG", allow_negative_numbers = true, value_parser = finite)]
     pub center_deg: Option<f64>,
     /// Soft-start time, s.
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", value_parser = finite)]
     pub soft_start: Option<f64>,
     /// A parameter override for this run, by its config name (repeatable; after --config's).
     #[arg(long = "param", value_name = "KEY=VALUE")]
     pub params: Vec<String>,
+}
+
+/// A finite number: NaN on the wire means "as configured", so `nan` typed by a user is refused
+/// instead of silently meaning the configured value.
+fn finite(s: &str) -> Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|e| format!("`{s}` is not a number: {e}"))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` is not a finite number"))
+    }
+}
+
+/// A run duration: finite and >= 0 (0 = as configured), or `inf` (until stopped).
+fn duration(s: &str) -> Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|e| format!("`{s}` is not a number: {e}"))?;
+    if v.is_nan() || v < 0.0 {
+        Err(format!("`{s}`: a duration is >= 0 s, or inf (until stopped)"))
+    } else {
+        Ok(v)
+    }
 }
 
 impl StartArgs {

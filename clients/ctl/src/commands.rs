@@ -147,7 +147,7 @@ fn list_runs(d: &Daemon, a: &RunsArgs) -> Result<(), Failure> {
     if !(a.wait >= 0.0 && a.wait.is_finite()) {
         return Err(Failure::usage("--wait must be a non-negative number of seconds"));
     }
-    let sub = d.events()?;
+    let sub = d.lifecycle()?;
     let mut events = Vec::new();
     let end = Instant::now() + Duration::from_secs_f64(a.wait);
     // The history arrives when the daemon next updates its connections (about every 100 ms).

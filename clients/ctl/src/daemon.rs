@@ -40,7 +40,7 @@ impl Daemon {
         if self.control.is_none() {
             let c = self
                 .client
-                .control_client()
+                .control_client_as(ipc::ClientRole::Ctl)
                 .map_err(|e| unreachable(&self.prefix, "control service", e))?;
             self.control = Some(c);
         }
@@ -75,6 +75,12 @@ impl Daemon {
     }
     pub fn timing(&self) -> Result<ipc::TimingSubscriber, Failure> {
         self.client.timing_subscriber().map_err(|e| unreachable(&self.prefix, "timing service", e))
+    }
+    /// Run lifecycle events (history of `ipc::qos::LIFECYCLE_HISTORY`), for `runs`.
+    pub fn lifecycle(&self) -> Result<ipc::EventSubscriber, Failure> {
+        self.client
+            .lifecycle_subscriber()
+            .map_err(|e| unreachable(&self.prefix, "lifecycle service", e))
     }
     pub fn events(&self) -> Result<ipc::EventSubscriber, Failure> {
         self.client.events_subscriber().map_err(|e| unreachable(&self.prefix, "events service", e))

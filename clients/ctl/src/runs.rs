@@ -1,5 +1,6 @@
-//! The runs in the daemon's event history (the events service keeps the last
-//! `ipc::qos::EVENTS_HISTORY` events for a late subscriber).
+//! The runs in the daemon's lifecycle history (`<prefix>/lifecycle` keeps the last
+//! `ipc::qos::LIFECYCLE_HISTORY` run, trip and clear events for a late subscriber; bursts of
+//! other events cannot push them out).
 
 use ipc::{Event, EventKind, TripReason};
 use serde_json::{json, Value};

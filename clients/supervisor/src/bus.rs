@@ -1,5 +1,6 @@
-//! Bus take-over after the daemon died: only when the port lock is free (npidd holds the port
-//! with flock + TIOCEXCL), make every configured joint safe with `dynamixel::sequence::make_safe`.
+//! Bus take-over after the daemon died: only when the prefix lock and the port lock are free
+//! (npidd holds both), make every configured joint safe with the same verified sequence npidd
+//! uses (`dynamixel::sequence::make_safe_as`), honouring each joint's `safe_state`.
 
 use std::fs::{File, OpenOptions};
 use std::os::fd::AsRawFd;
@@ -14,6 +15,8 @@ use dynamixel::Master;
 pub enum TakeoverError {
     /// Someone (the daemon, alive or restarted) holds the port lock: the bus is not ours.
     Locked,
+    /// A daemon holds the IPC prefix (pid): it owns the bus, even while reconnecting.
+    PrefixHeld(u32),
     /// The port could not be opened or locked.
     Open(String),
 }
@@ -23,6 +26,9 @@ impl std::fmt::Display for TakeoverError {
         match self {
             TakeoverError::Locked => {
                 f.write_str("the port lock is held (the daemon or another process owns the bus)")
+            }
+            TakeoverError::PrefixHeld(pid) => {
+                write!(f, "npidd pid {pid} holds the IPC prefix (it owns the bus)")
             }
             TakeoverError::Open(e) => f.write_str(e),
         }
@@ -72,7 +78,7 @@ pub fn make_bus_safe(
     port: &Path,
     baud: u32,
     margin: Duration,
-    joints: &[(String, u8)],
+    joints: &[(String, u8, dynamixel::sequence::SafeState)],
     attempts: u32,
 ) -> Result<Vec<JointOutcome>, TakeoverError> {
     drop(try_lock(port)?);
@@ -94,16 +100,16 @@ pub fn make_bus_safe(
         let mut m = Master::new(stream, baud);
         m.set_margin(margin);
         let mut out = Vec::new();
-        for (name, id) in joints {
+        for (name, id, safe) in joints {
             let mut result = Err(String::from("not attempted"));
             for _ in 0..attempts.max(1) {
                 let r = tokio::time::timeout(
                     Duration::from_secs(2),
-                    dynamixel::sequence::make_safe(&mut m, *id),
+                    dynamixel::sequence::make_safe_as(&mut m, *id, *safe),
                 )
                 .await;
                 result = match r {
-                    Ok(Ok(())) => Ok(()),
+                    Ok(Ok(_report)) => Ok(()),
                     Ok(Err(e)) => Err(e.to_string()),
                     Err(_) => Err("timed out".into()),
                 };

@@ -21,6 +21,8 @@ pub struct JointLimits {
     pub velocity_abs_max_rad_s: Option<f64>,
     pub current_abs_max_raw: Option<f64>,
     pub zeta_abs_max: Option<f64>,
+    /// The joint's safe state for the take-over (the daemon config's, shared with npidd).
+    pub safe: dynamixel::sequence::SafeState,
 }
 
 /// Timing and liveness thresholds.
@@ -53,6 +55,8 @@ pub struct BusSettings {
     pub baud: u32,
     /// Reply margin for the take-over's transactions.
     pub margin: Duration,
+    /// npidd's prefix lock folder: the take-over waits while a daemon holds the prefix.
+    pub lock_dir: PathBuf,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -202,6 +206,7 @@ impl Settings {
                     velocity_abs_max_rad_s: g.velocity_abs_max_rad_s,
                     current_abs_max_raw: g.current_abs_max_raw,
                     zeta_abs_max: g.zeta_abs_max,
+                    safe: j.safe(),
                 }
             })
             .collect();
@@ -213,6 +218,7 @@ impl Settings {
                 port: c.bus.port.clone(),
                 baud: c.bus.baud,
                 margin: Duration::from_secs_f64((c.bus.reply_margin_ms * 1e-3).max(0.02)),
+                lock_dir: c.lock_dir(),
             }),
             daemon_nodes: default_daemon_nodes(),
         }

@@ -156,6 +156,7 @@ fn settings(cli: &Cli) -> Result<Settings, String> {
                 velocity_abs_max_rad_s: None,
                 current_abs_max_raw: None,
                 zeta_abs_max: None,
+                safe: dynamixel::sequence::SafeState::TorqueOff,
             })
             .collect();
         if cli.q_abs_guard_deg.is_some() && cli.centre_deg.is_none() {
@@ -169,6 +170,7 @@ fn settings(cli: &Cli) -> Result<Settings, String> {
                 port: p.clone(),
                 baud: cli.baud.unwrap_or(1_000_000),
                 margin: Duration::from_millis(20),
+                lock_dir: npidd::prefix_lock::resolve_dir(None),
             }),
             daemon_nodes: default_daemon_nodes(),
         }

@@ -172,7 +172,7 @@ impl Supervisor {
             }
         }
         if self.ports.control.is_none() {
-            self.ports.control = c.control_client().ok();
+            self.ports.control = c.control_client_as(::ipc::ClientRole::Supervisor).ok();
         }
         if self.ports.heartbeat.is_none() {
             if let Ok(svc) = c.services.heartbeat(&c.node, ::ipc::Mode::Open) {
@@ -543,10 +543,16 @@ impl Supervisor {
 
     fn takeover(&mut self, attempt: u32, now: f64) {
         let Some(b) = self.settings.bus.clone() else { return };
-        let joints: Vec<(String, u8)> =
-            self.settings.joints.iter().map(|j| (j.name.clone(), j.id)).collect();
+        let joints: Vec<(String, u8, dynamixel::sequence::SafeState)> =
+            self.settings.joints.iter().map(|j| (j.name.clone(), j.id, j.safe)).collect();
         let t = Instant::now();
-        match bus::make_bus_safe(&b.port, b.baud, b.margin, &joints, 3) {
+        // A daemon (restarted, or reconnecting) holds the prefix: the bus is its, not ours.
+        let prefix_holder = npidd::prefix_lock::holder(&b.lock_dir, &self.settings.prefix);
+        let r = match prefix_holder {
+            Ok(Some(pid)) => Err(bus::TakeoverError::PrefixHeld(pid)),
+            _ => bus::make_bus_safe(&b.port, b.baud, b.margin, &joints, 3),
+        };
+        match r {
             Ok(outcomes) => {
                 let all_ok = outcomes.iter().all(|o| o.result.is_ok());
                 for o in &outcomes {
@@ -573,7 +579,8 @@ impl Supervisor {
                 }
             }
             Err(e) => {
-                let locked = matches!(e, bus::TakeoverError::Locked);
+                let locked =
+                    matches!(e, bus::TakeoverError::Locked | bus::TakeoverError::PrefixHeld(_));
                 self.action(if locked { "takeover_port_locked" } else { "takeover_open_failed" });
                 report(format_args!(
                     "takeover port={} result={} attempt={} error={:?}",

@@ -19,6 +19,7 @@ fn limits() -> JointLimits {
         velocity_abs_max_rad_s: Some(6.0),
         current_abs_max_raw: Some(600.0),
         zeta_abs_max: Some(50.0),
+        safe: dynamixel::sequence::SafeState::TorqueOff,
     }
 }
 

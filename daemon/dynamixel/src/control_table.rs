@@ -70,6 +70,11 @@ pub mod addr {
 /// current-mode loop reads every cycle.
 pub const PRESENT_BLOCK: (u16, u16) = (addr::PRESENT_CURRENT, 10);
 
+/// Torque Enable (64) through Present Position (132..136): one read shows what the safe state and
+/// the idle watch check (Torque Enable, Hardware Error Status, Bus Watchdog, Goal Current, Goal
+/// Position) together with the present block. Reserved bytes inside it read as 0.
+pub const WATCH_BLOCK: (u16, u16) = (addr::TORQUE_ENABLE, 72);
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Access {
     R,

@@ -160,6 +160,9 @@ pub enum Error {
     /// A bus sequence could not reach its goal (a joint did not settle, or would move too far).
     #[error("{0}")]
     NotSettled(String),
+    /// A read-back shows the device is not in the state a sequence wrote (e.g. the safe state).
+    #[error("ID {id} is not in the intended state: {what}")]
+    Unverified { id: u8, what: String },
 }
 
 impl Error {
@@ -171,7 +174,7 @@ impl Error {
             Error::UnexpectedId { .. } | Error::NotStatus { .. } | Error::ReplyLength { .. } => {
                 ErrorKind::Unexpected
             }
-            Error::Device { .. } => ErrorKind::Device,
+            Error::Device { .. } | Error::Unverified { .. } => ErrorKind::Device,
             Error::InvalidRequest(_) | Error::NotSettled(_) => ErrorKind::InvalidRequest,
         }
     }

@@ -9,10 +9,10 @@ use std::time::Duration;
 
 use tokio::io::{AsyncRead, AsyncWrite};
 
-use crate::control_table::{addr, operating_mode, Model};
+use crate::control_table::{addr, operating_mode, Model, WATCH_BLOCK};
 use crate::error::{Error, Result};
 use crate::master::Master;
-use crate::units::RAD_PER_TICK;
+use crate::units::{WatchBlock, RAD_PER_TICK};
 
 /// How a sequence waits: real time (`tokio::time::sleep`) or virtual time (advance the plant).
 /// `false` asks the sequence to abandon (a stop was requested): it makes the joint safe and
@@ -196,20 +196,143 @@ pub async fn precentre<T: AsyncRead + AsyncWrite + Unpin, P: Pause>(
     )))
 }
 
-/// The safe state: Goal Current 0, torque off, watchdog cleared. Every step is attempted even
-/// when an earlier one fails, except that the watchdog is cleared only once the torque is off:
-/// if the torque-off write was lost, the armed watchdog still stops the motor. The first error
-/// is returned.
-pub async fn make_safe<T: AsyncRead + AsyncWrite + Unpin>(m: &mut Master<T>, id: u8) -> Result<()> {
-    let a = m.write_i16(id, addr::GOAL_CURRENT, 0).await.map(|_| ());
-    let b = m.write_u8(id, addr::TORQUE_ENABLE, 0).await.map(|_| ());
-    // A goal write after a watchdog expiry is refused (Data Range Error); torque off is what
-    // matters, so that refusal alone is not a failure of the safe state.
-    let a = match a {
-        Err(Error::Device { number: crate::ErrorNumber::DataRangeError, .. }) => Ok(()),
-        other => other,
+/// What a joint is left in when it is not driven (DECISIONS.md: torque off by default; `Hold`
+/// for gravity-loaded joints). npidd and the supervisor's take-over both use [`make_safe_as`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SafeState {
+    /// Goal Current 0, torque off, Bus Watchdog 0.
+    #[default]
+    TorqueOff,
+    /// As `TorqueOff`, then this Operating Mode written back (torque is off, so the EEPROM write
+    /// is allowed) and Goal Current 0 again (a mode write resets it to Current Limit).
+    RestoreMode(u8),
+    /// Position mode holding the position the joint is at, torque on, Goal Current 0, Bus
+    /// Watchdog 0 (it holds without a master).
+    Hold,
+}
+
+impl SafeState {
+    /// Checks a read-back against this safe state; the text names the first register that is
+    /// not as intended.
+    pub fn check(
+        self,
+        w: &WatchBlock,
+        operating_mode: Option<u8>,
+    ) -> std::result::Result<(), String> {
+        let want_torque = matches!(self, SafeState::Hold) as u8;
+        if w.torque_enable != want_torque {
+            return Err(format!("Torque Enable reads {} (want {want_torque})", w.torque_enable));
+        }
+        if w.goal_current != 0 {
+            return Err(format!("Goal Current reads {} (want 0)", w.goal_current));
+        }
+        if w.bus_watchdog != 0 {
+            return Err(format!("Bus Watchdog reads {:#04x} (want 0)", w.bus_watchdog));
+        }
+        let want_mode = match self {
+            SafeState::TorqueOff => None,
+            SafeState::RestoreMode(m) => Some(m),
+            SafeState::Hold => Some(operating_mode::POSITION),
+        };
+        if let Some(want) = want_mode {
+            if operating_mode != Some(want) {
+                return Err(format!("Operating Mode reads {operating_mode:?} (want {want})"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What the device reported after a safe-state sequence, read back in one transaction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SafeReport {
+    pub block: WatchBlock,
+    /// Operating Mode, read when the safe state names one.
+    pub operating_mode: Option<u8>,
+    /// The status packets carried the Alert flag (a hardware error is latched).
+    pub alert: bool,
+}
+
+/// Reads the [`WATCH_BLOCK`] of one joint.
+pub async fn read_watch<T: AsyncRead + AsyncWrite + Unpin>(
+    m: &mut Master<T>,
+    id: u8,
+) -> Result<(WatchBlock, bool)> {
+    let mut b = [0u8; WatchBlock::LEN];
+    let r = m.read(id, WATCH_BLOCK.0, &mut b).await?;
+    Ok((WatchBlock::decode(&b), r.alert))
+}
+
+/// The safe state as a verified postcondition, one attempt: torque off first (what matters;
+/// allowed even after a watchdog expiry), then the Bus Watchdog cleared - only once the torque-off
+/// write was acknowledged, so that a lost torque-off still leaves an armed watchdog to stop the
+/// motor - then Goal Current 0 (accepted now that an expired watchdog is cleared), then the mode
+/// of `state`; finally every register is read back and checked. Every write is attempted even
+/// when an earlier one failed (except the watchdog clear). `Err` unless the read-back shows the
+/// safe state: [`Error::Unverified`] names the register that disagrees.
+pub async fn make_safe_as<T: AsyncRead + AsyncWrite + Unpin>(
+    m: &mut Master<T>,
+    id: u8,
+    state: SafeState,
+) -> Result<SafeReport> {
+    let torque_off = m.write_u8(id, addr::TORQUE_ENABLE, 0).await;
+    let mut first: Option<Error> = None;
+    let note = |r: Result<()>, first: &mut Option<Error>| {
+        if let Err(e) = r {
+            first.get_or_insert(e);
+        }
     };
-    let c =
-        if b.is_ok() { m.write_u8(id, addr::BUS_WATCHDOG, 0).await.map(|_| ()) } else { Ok(()) };
-    a.and(b).and(c)
+    let acknowledged = torque_off.is_ok();
+    note(torque_off.map(|_| ()), &mut first);
+    if acknowledged {
+        note(m.write_u8(id, addr::BUS_WATCHDOG, 0).await.map(|_| ()), &mut first);
+    }
+    note(m.write_i16(id, addr::GOAL_CURRENT, 0).await.map(|_| ()), &mut first);
+    let mode = match state {
+        SafeState::TorqueOff => None,
+        SafeState::RestoreMode(mode) => Some(mode),
+        SafeState::Hold => Some(operating_mode::POSITION),
+    };
+    if let Some(mode) = mode {
+        note(m.write_u8(id, addr::OPERATING_MODE, mode).await.map(|_| ()), &mut first);
+        note(m.write_i16(id, addr::GOAL_CURRENT, 0).await.map(|_| ()), &mut first);
+    }
+    if state == SafeState::Hold && first.is_none() {
+        // Position mode reports the one-turn position: read it after the switch.
+        let pos = m.read_i32(id, addr::PRESENT_POSITION).await?.data;
+        m.write_i32(id, addr::GOAL_POSITION, pos).await?;
+        m.write_u8(id, addr::TORQUE_ENABLE, 1).await?;
+    }
+    if let Some(e) = first {
+        return Err(e);
+    }
+    let (block, alert) = read_watch(m, id).await?;
+    let operating_mode =
+        if mode.is_some() { Some(m.read_u8(id, addr::OPERATING_MODE).await?.data) } else { None };
+    state.check(&block, operating_mode).map_err(|what| Error::Unverified { id, what })?;
+    Ok(SafeReport { block, operating_mode, alert })
+}
+
+/// [`make_safe_as`] tried up to `attempts` times (a lost or corrupted reply, a refused write, or a
+/// read-back that disagrees all try again; every step is idempotent). Returns the last error.
+pub async fn make_safe_retrying<T: AsyncRead + AsyncWrite + Unpin>(
+    m: &mut Master<T>,
+    id: u8,
+    state: SafeState,
+    attempts: usize,
+) -> Result<SafeReport> {
+    let mut last = make_safe_as(m, id, state).await;
+    for _ in 1..attempts.max(1) {
+        if last.is_ok() {
+            break;
+        }
+        last = make_safe_as(m, id, state).await;
+    }
+    last
+}
+
+/// The default safe state ([`SafeState::TorqueOff`]), verified: Goal Current 0, torque off,
+/// watchdog cleared, read back.
+pub async fn make_safe<T: AsyncRead + AsyncWrite + Unpin>(m: &mut Master<T>, id: u8) -> Result<()> {
+    make_safe_as(m, id, SafeState::TorqueOff).await.map(|_| ())
 }

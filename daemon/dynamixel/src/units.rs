@@ -94,3 +94,38 @@ mod tests {
         assert!((d.current_a() + 0.01345).abs() < 1e-12);
     }
 }
+
+/// The 72-byte block at Torque Enable (64), [`crate::control_table::WATCH_BLOCK`]: what the
+/// device reports about torque, goals and its watchdog, with the present values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct WatchBlock {
+    pub torque_enable: u8,
+    pub hardware_error_status: u8,
+    /// Raw register: 0 off, 1..=127 armed (20 ms units), 0xFF (-1) expired.
+    pub bus_watchdog: u8,
+    pub goal_current: i16,
+    pub goal_position: i32,
+    pub present: PresentBlock,
+}
+
+impl WatchBlock {
+    pub const LEN: usize = 72;
+
+    pub fn decode(b: &[u8; Self::LEN]) -> Self {
+        // Offsets are addresses minus 64.
+        let present: &[u8; 10] = b[62..72].try_into().expect("10 bytes");
+        WatchBlock {
+            torque_enable: b[0],
+            hardware_error_status: b[6],
+            bus_watchdog: b[34],
+            goal_current: i16::from_le_bytes([b[38], b[39]]),
+            goal_position: i32::from_le_bytes([b[52], b[53], b[54], b[55]]),
+            present: PresentBlock::decode(present),
+        }
+    }
+
+    /// The Bus Watchdog expired (reads -1): goal writes are refused until it is written 0.
+    pub fn watchdog_expired(&self) -> bool {
+        self.bus_watchdog == 0xFF
+    }
+}

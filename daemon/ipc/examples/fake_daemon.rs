@@ -206,6 +206,7 @@ fn main() {
                 run_state: run_state as u8,
                 trip_reason: TripReason::None as u8,
                 alert: 0,
+                ..State::default()
             };
             if let Err(e) = j.state.send_copy(s) {
                 eprintln!("fake_daemon: publish: {e:?}");
@@ -218,23 +219,25 @@ fn main() {
             ev.reason = TripReason::None as u8;
             send_event(&d, &mut event_seq, ev);
         }
-        while let Ok(Some(req)) = d.control.receive() {
-            if req.payload().kind() == Ok(ControlKind::Stop) {
-                println!("control Stop request_id={}", req.payload().request_id);
-                let _ = std::io::stdout().flush();
-                if running {
-                    running = false;
-                    stopped_pending = true;
-                    runs = run_id; // no further runs after a stop
+        for (_, server) in &d.controls {
+            while let Ok(Some(req)) = server.receive() {
+                if req.payload().kind() == Ok(ControlKind::Stop) {
+                    println!("control Stop request_id={}", req.payload().request_id);
+                    let _ = std::io::stdout().flush();
+                    if running {
+                        running = false;
+                        stopped_pending = true;
+                        runs = run_id; // no further runs after a stop
+                    }
                 }
+                let rs = match (running, run_id) {
+                    (true, _) => RunState::Running,
+                    (false, 0) => RunState::Idle,
+                    (false, _) => RunState::Stopped,
+                };
+                let r = ControlResponse::accepted(req.payload().request_id, rs, run_id);
+                let _ = req.send_copy(r);
             }
-            let rs = match (running, run_id) {
-                (true, _) => RunState::Running,
-                (false, 0) => RunState::Idle,
-                (false, _) => RunState::Stopped,
-            };
-            let r = ControlResponse::accepted(req.payload().request_id, rs, run_id);
-            let _ = req.send_copy(r);
         }
         if !stalled && last_beat.elapsed() >= qos::HEARTBEAT_PERIOD {
             let _ = d.beat();

@@ -25,8 +25,9 @@ pub mod services;
 pub mod types;
 
 pub use services::{
-    cleanup_dead_nodes, heartbeat_id, node, qos, valid_joint_name, CleanupReport, ControlService,
-    EventsService, HeartbeatService, Mode, Services, SetpointService, StateService, TimingService,
+    cleanup_dead_nodes, heartbeat_id, node, qos, valid_joint_name, CleanupReport, ClientRole,
+    ControlService, EventsService, HeartbeatService, Mode, Services, SetpointService, StateService,
+    TimingService,
 };
 pub use types::*;
 
@@ -103,8 +104,9 @@ fn subscriber<P: fmt::Debug + ZeroCopySend>(
 pub struct DaemonJoint {
     pub name: String,
     pub state: StatePublisher,
-    pub setpoint: SetpointSubscriber,
-    _services: (StateService, SetpointService),
+    /// One subscriber per [`ClientRole`], in `ClientRole::ALL` order.
+    pub setpoints: Vec<SetpointSubscriber>,
+    _services: (StateService, Vec<SetpointService>),
 }
 
 /// Every port the daemon owns. Create it on the thread that will use the ports (they are not
@@ -113,11 +115,14 @@ pub struct Daemon {
     pub services: Services,
     pub node: Node<Ipc>,
     pub joints: Vec<DaemonJoint>,
-    pub control: ControlServer,
+    /// One server per [`ClientRole`], in `ClientRole::ALL` order.
+    pub controls: Vec<(ClientRole, ControlServer)>,
     pub events: EventPublisher,
+    /// Lifecycle events (also sent on `events`).
+    pub lifecycle: EventPublisher,
     pub timing: TimingPublisher,
     pub heartbeat: Notifier<Ipc>,
-    _services: (ControlService, EventsService, TimingService, HeartbeatService),
+    _services: (Vec<ControlService>, EventsService, EventsService, TimingService, HeartbeatService),
 }
 
 impl Daemon {
@@ -127,23 +132,37 @@ impl Daemon {
         let mut js = Vec::with_capacity(joints.len());
         for &j in joints {
             let st = services.state(&node, j, Mode::OpenOrCreate)?;
-            let sp = services.setpoint(&node, j, Mode::OpenOrCreate)?;
+            let mut sps = Vec::new();
+            let mut subs = Vec::new();
+            for role in ClientRole::ALL {
+                let sp = services.setpoint_for(&node, j, role, Mode::OpenOrCreate)?;
+                subs.push(subscriber(&sp)?);
+                sps.push(sp);
+            }
             js.push(DaemonJoint {
                 name: j.to_owned(),
                 state: publisher(&st)?,
-                setpoint: subscriber(&sp)?,
-                _services: (st, sp),
+                setpoints: subs,
+                _services: (st, sps),
             });
         }
-        let control = services.control(&node, Mode::OpenOrCreate)?;
+        let mut controls = Vec::new();
+        let mut control_services = Vec::new();
+        for role in ClientRole::ALL {
+            let control = services.control_for(&node, role, Mode::OpenOrCreate)?;
+            // max_servers is 1: a second daemon on the prefix fails here even without the lock.
+            let server = control
+                .server_builder()
+                .backpressure_strategy(BackpressureStrategy::DiscardData)
+                .create()
+                .map_err(|e| Error::with(format!("create server on {}", control.name()), e))?;
+            controls.push((role, server));
+            control_services.push(control);
+        }
         let events = services.events(&node, Mode::OpenOrCreate)?;
+        let lifecycle = services.lifecycle(&node, Mode::OpenOrCreate)?;
         let timing = services.timing(&node, Mode::OpenOrCreate)?;
         let heartbeat = services.heartbeat(&node, Mode::OpenOrCreate)?;
-        let server = control
-            .server_builder()
-            .backpressure_strategy(BackpressureStrategy::DiscardData)
-            .create()
-            .map_err(|e| Error::with(format!("create server on {}", control.name()), e))?;
         let notifier = heartbeat
             .notifier_builder()
             .default_event_id(EventId::new(heartbeat_id::BEAT))
@@ -152,12 +171,13 @@ impl Daemon {
         Ok(Daemon {
             services: services.clone(),
             events: publisher(&events)?,
+            lifecycle: publisher(&lifecycle)?,
             timing: publisher(&timing)?,
             node,
             joints: js,
-            control: server,
+            controls,
             heartbeat: notifier,
-            _services: (control, events, timing, heartbeat),
+            _services: (control_services, events, lifecycle, timing, heartbeat),
         })
     }
 
@@ -177,6 +197,9 @@ impl Daemon {
         self.events
             .update_connections()
             .map_err(|e| Error::with("update connections of events".into(), e))?;
+        self.lifecycle
+            .update_connections()
+            .map_err(|e| Error::with("update connections of lifecycle".into(), e))?;
         self.timing
             .update_connections()
             .map_err(|e| Error::with("update connections of timing".into(), e))?;
@@ -212,7 +235,21 @@ impl Client {
     }
 
     pub fn setpoint_publisher(&self, joint: &str) -> Result<SetpointPublisher, Error> {
-        publisher(&self.services.setpoint(&self.node, joint, Mode::Open)?)
+        self.setpoint_publisher_as(joint, ClientRole::General)
+    }
+
+    /// A setpoint publisher on the service reserved for `role`.
+    pub fn setpoint_publisher_as(
+        &self,
+        joint: &str,
+        role: ClientRole,
+    ) -> Result<SetpointPublisher, Error> {
+        publisher(&self.services.setpoint_for(&self.node, joint, role, Mode::Open)?)
+    }
+
+    /// The lifecycle events (run start/end, trips, clears; history of 64).
+    pub fn lifecycle_subscriber(&self) -> Result<EventSubscriber, Error> {
+        subscriber(&self.services.lifecycle(&self.node, Mode::Open)?)
     }
 
     pub fn events_subscriber(&self) -> Result<EventSubscriber, Error> {
@@ -224,7 +261,12 @@ impl Client {
     }
 
     pub fn control_client(&self) -> Result<ControlClient, Error> {
-        let svc = self.services.control(&self.node, Mode::Open)?;
+        self.control_client_as(ClientRole::General)
+    }
+
+    /// A control client on the service reserved for `role`.
+    pub fn control_client_as(&self, role: ClientRole) -> Result<ControlClient, Error> {
+        let svc = self.services.control_for(&self.node, role, Mode::Open)?;
         svc.client_builder()
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()

@@ -49,7 +49,17 @@ pub mod qos {
     pub const TIMING_MAX_SUBSCRIBERS: usize = 16;
     pub const TIMING_MAX_PUBLISHERS: usize = 2;
 
-    pub const CONTROL_MAX_SERVERS: usize = 2;
+    /// Run lifecycle (RunStarted, RunEnded, GuardTrip, TripCleared, daemon start/stop, bus lost
+    /// and back) on its own service, so that bursts of other events (bus faults, refused
+    /// setpoints) can never push a trip out of a late subscriber's history (`npidctl runs`).
+    pub const LIFECYCLE_HISTORY: usize = 64;
+    pub const LIFECYCLE_BUFFER: usize = 256;
+    pub const LIFECYCLE_MAX_SUBSCRIBERS: usize = 16;
+    pub const LIFECYCLE_MAX_PUBLISHERS: usize = 2;
+
+    /// One server: a second daemon on the same prefix cannot attach a control server, so a
+    /// client can never reach two daemons with one command (npidd also holds a prefix lock).
+    pub const CONTROL_MAX_SERVERS: usize = 1;
     pub const CONTROL_MAX_CLIENTS: usize = 16;
     pub const CONTROL_MAX_ACTIVE_REQUESTS_PER_CLIENT: usize = 4;
     pub const CONTROL_RESPONSE_BUFFER: usize = 4;
@@ -63,6 +73,39 @@ pub mod qos {
     pub const HEARTBEAT_MAX_NOTIFIERS: usize = 2;
     pub const HEARTBEAT_MAX_LISTENERS: usize = 16;
     pub const HEARTBEAT_EVENT_ID_MAX: usize = 7;
+}
+
+/// Who a client is. The system's own clients each get their own control and setpoint services
+/// (`<prefix>/control/<role>`, `<prefix>/joint/<j>/setpoint/<role>`), so a foreign program that
+/// takes every client or publisher slot of the general services cannot lock out the supervisor's
+/// Stop, npidctl, the tuner or the bridge. Third-party code uses [`ClientRole::General`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ClientRole {
+    General,
+    Supervisor,
+    Ctl,
+    Tuner,
+    Bridge,
+}
+
+impl ClientRole {
+    pub const ALL: [ClientRole; 5] = [
+        ClientRole::General,
+        ClientRole::Supervisor,
+        ClientRole::Ctl,
+        ClientRole::Tuner,
+        ClientRole::Bridge,
+    ];
+    /// The suffix after `control` / `setpoint` ("" for General).
+    pub const fn suffix(self) -> &'static str {
+        match self {
+            ClientRole::General => "",
+            ClientRole::Supervisor => "/supervisor",
+            ClientRole::Ctl => "/ctl",
+            ClientRole::Tuner => "/tuner",
+            ClientRole::Bridge => "/bridge",
+        }
+    }
 }
 
 /// Event ids on the heartbeat service.
@@ -154,12 +197,24 @@ impl Services {
         self.joint_name(joint, "state")
     }
     /// `<prefix>/joint/<joint>/setpoint`
+    /// `<prefix>/joint/<joint>/setpoint[/<role>]`
+    pub fn setpoint_name_for(&self, joint: &str, role: ClientRole) -> Result<ServiceName, Error> {
+        self.joint_name(joint, &format!("setpoint{}", role.suffix()))
+    }
+    /// `<prefix>/control[/<role>]`
+    pub fn control_name_for(&self, role: ClientRole) -> Result<ServiceName, Error> {
+        self.name(format!("{}/control{}", self.prefix, role.suffix()))
+    }
+    /// `<prefix>/lifecycle`
+    pub fn lifecycle_name(&self) -> Result<ServiceName, Error> {
+        self.name(format!("{}/lifecycle", self.prefix))
+    }
     pub fn setpoint_name(&self, joint: &str) -> Result<ServiceName, Error> {
-        self.joint_name(joint, "setpoint")
+        self.setpoint_name_for(joint, ClientRole::General)
     }
     /// `<prefix>/control`
     pub fn control_name(&self) -> Result<ServiceName, Error> {
-        self.name(format!("{}/control", self.prefix))
+        self.control_name_for(ClientRole::General)
     }
     /// `<prefix>/events`
     pub fn events_name(&self) -> Result<ServiceName, Error> {
@@ -202,7 +257,18 @@ impl Services {
         joint: &str,
         mode: Mode,
     ) -> Result<SetpointService<S>, Error> {
-        let name = self.setpoint_name(joint)?;
+        self.setpoint_for(node, joint, ClientRole::General, mode)
+    }
+
+    /// The per-joint setpoint service of one client role.
+    pub fn setpoint_for<S: Service>(
+        &self,
+        node: &Node<S>,
+        joint: &str,
+        role: ClientRole,
+        mode: Mode,
+    ) -> Result<SetpointService<S>, Error> {
+        let name = self.setpoint_name_for(joint, role)?;
         let b = node
             .service_builder(&name)
             .publish_subscribe::<Setpoint>()
@@ -260,7 +326,36 @@ impl Services {
         node: &Node<S>,
         mode: Mode,
     ) -> Result<ControlService<S>, Error> {
-        let name = self.control_name()?;
+        self.control_for(node, ClientRole::General, mode)
+    }
+
+    /// The lifecycle events service (same [`Event`] type as `events`, a longer history).
+    pub fn lifecycle<S: Service>(
+        &self,
+        node: &Node<S>,
+        mode: Mode,
+    ) -> Result<EventsService<S>, Error> {
+        let name = self.lifecycle_name()?;
+        let b = node
+            .service_builder(&name)
+            .publish_subscribe::<Event>()
+            .enable_safe_overflow(true)
+            .history_size(qos::LIFECYCLE_HISTORY)
+            .subscriber_max_buffer_size(qos::LIFECYCLE_BUFFER)
+            .max_publishers(qos::LIFECYCLE_MAX_PUBLISHERS)
+            .max_subscribers(qos::LIFECYCLE_MAX_SUBSCRIBERS)
+            .max_nodes(qos::MAX_NODES);
+        open_ps(b, mode, &name)
+    }
+
+    /// The control service of one client role.
+    pub fn control_for<S: Service>(
+        &self,
+        node: &Node<S>,
+        role: ClientRole,
+        mode: Mode,
+    ) -> Result<ControlService<S>, Error> {
+        let name = self.control_name_for(role)?;
         let b = node
             .service_builder(&name)
             .request_response::<ControlRequest, ControlResponse>()

@@ -13,7 +13,7 @@ use core::fmt;
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Length of the fixed UTF-8 text fields (`detail`). NUL-padded; not necessarily NUL-terminated.
-pub const DETAIL_LEN: usize = 96;
+pub const DETAIL_LEN: usize = 240;
 /// Maximum number of (key, value) pairs in one [`ControlRequest`].
 pub const MAX_PARAMS: usize = 32;
 /// `joint` value meaning "every joint" in requests.
@@ -84,6 +84,29 @@ wire_enum! {
 }
 
 wire_enum! {
+    /// The bus as npidd sees it ([`State::link`]).
+    LinkState: u8 {
+        /// Transactions succeed.
+        Up = 0,
+        /// An outage: the port is closed or the devices do not answer; npidd reopens it with
+        /// backoff, re-identifies every joint and re-verifies the safe state.
+        Down = 1,
+    }
+}
+
+wire_enum! {
+    /// Whether a joint's safe state was read back from the device ([`State::safe`]).
+    SafeCheck: u8 {
+        /// The joint is armed or running (not meant to be in the safe state), or not yet checked.
+        NotApplicable = 0,
+        /// Written and read back: Torque Enable, Goal Current, Bus Watchdog (and mode) as intended.
+        Verified = 1,
+        /// The read-back disagreed or the device did not answer; npidd keeps retrying.
+        Unverified = 2,
+    }
+}
+
+wire_enum! {
     /// Kind of a [`ControlRequest`].
     ControlKind: u8 {
         Status = 0, StartRun = 1, Stop = 2, Arm = 3, Disarm = 4, SetParams = 5, ClearTrip = 6,
@@ -130,6 +153,20 @@ wire_enum! {
         TripCleared = 9,
         ParamsChanged = 10,
         SetpointRefused = 11,
+        /// While idle, stopped or tripped the device's Torque Enable, Goal Current or Bus
+        /// Watchdog was changed by someone else; npidd made it safe again. `value` = the value read.
+        ForeignWrite = 12,
+        /// The joint moved while it was in the safe state (by hand, gravity, or a foreign
+        /// master); `value` = Present Velocity in rad/s.
+        UnexpectedMotion = 13,
+        /// The safe state could not be verified on a joint (the text says why); retried.
+        SafeStateUnverified = 14,
+        /// The safe state was read back as intended (after an earlier failure or an outage).
+        SafeStateVerified = 15,
+        /// Another process has the bus device open (the text names its pid and command).
+        ForeignOpener = 16,
+        /// The bus went away (port closed, I/O error, or no answer); `value` = failed cycles.
+        BusLost = 17,
     }
 }
 
@@ -268,7 +305,7 @@ impl fmt::Write for TextWriter<'_> {
 /// Angles in rad, velocities in rad/s, currents in register units (raw) unless named otherwise.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("npid::State.v1")]
+#[type_name("npid::State.v2")]
 pub struct State {
     /// Per joint, +1 per published cycle; a gap means the subscriber lost samples.
     pub seq: u64,
@@ -325,9 +362,21 @@ pub struct State {
     pub trip_reason: u8,
     /// The device's Alert bit (status Error byte 0x80) this cycle.
     pub alert: u8,
+    /// Goal Current as last read from the device (idle watch every cycle while not driven;
+    /// the safe state's read-back), not what npidd wrote.
+    pub device_goal_current: i16,
+    /// Torque Enable as last read from the device (as `device_goal_current`).
+    pub device_torque_enable: u8,
+    /// Bus Watchdog register as last read from the device (0xFF = expired).
+    pub device_bus_watchdog: u8,
+    /// [`LinkState`] as u8.
+    pub link: u8,
+    /// [`SafeCheck`] as u8.
+    pub safe: u8,
+    pub _reserved: [u8; 2],
 }
 
-const _: () = assert!(core::mem::size_of::<State>() == 256);
+const _: () = assert!(core::mem::size_of::<State>() == 264);
 const _: () = assert!(core::mem::align_of::<State>() == 8);
 
 impl Default for State {
@@ -374,6 +423,12 @@ impl Default for State {
             run_state: RunState::Idle as u8,
             trip_reason: TripReason::None as u8,
             alert: 0,
+            device_goal_current: 0,
+            device_torque_enable: 0,
+            device_bus_watchdog: 0,
+            link: LinkState::Up as u8,
+            safe: SafeCheck::NotApplicable as u8,
+            _reserved: [0; 2],
         }
     }
 }
@@ -386,6 +441,14 @@ impl State {
     /// Typed `trip_reason`.
     pub fn trip_reason(&self) -> Result<TripReason, u8> {
         TripReason::try_from(self.trip_reason)
+    }
+    /// Typed `link`.
+    pub fn link(&self) -> Result<LinkState, u8> {
+        LinkState::try_from(self.link)
+    }
+    /// Typed `safe`.
+    pub fn safe(&self) -> Result<SafeCheck, u8> {
+        SafeCheck::try_from(self.safe)
     }
 }
 
@@ -544,7 +607,7 @@ impl ControlRequest {
 /// The daemon's reply to a [`ControlRequest`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("npid::ControlResponse.v1")]
+#[type_name("npid::ControlResponse.v2")]
 pub struct ControlResponse {
     pub request_id: u64,
     /// The current (or just started) run's id; 0 if none.
@@ -607,13 +670,14 @@ impl ControlResponse {
 
 /// Something that happened, on `<prefix>/events`.
 ///
-/// `reason` depends on `kind`: a [`TripReason`] for GuardTrip, RunEnded (None = ended normally),
-/// BusFault and SetpointRefused; a [`ControlKind`] for ClientCommand; 0 otherwise. `value` is the
+/// `reason` depends on `kind`: a [`TripReason`] for GuardTrip, RunEnded (None = ended normally)
+/// and TripCleared; a [`RefusalReason`] for SetpointRefused; a [`ControlKind`] for ClientCommand;
+/// 0 otherwise. `value` is the
 /// offending value for a trip (e.g. |q - centre| in deg), the burst length for OverrunBurst, NaN
 /// when there is none.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("npid::Event.v1")]
+#[type_name("npid::Event.v2")]
 pub struct Event {
     /// +1 per event published by this daemon.
     pub seq: u64,
@@ -652,14 +716,29 @@ impl Event {
     pub fn detail(&self) -> &str {
         read_text(&self.detail)
     }
+    /// Whether this event also goes to `<prefix>/lifecycle` (runs, trips, clears, daemon and
+    /// bus up/down): the history `npidctl runs` reads.
+    pub fn is_lifecycle(&self) -> bool {
+        matches!(
+            self.kind(),
+            Ok(EventKind::RunStarted
+                | EventKind::RunEnded
+                | EventKind::GuardTrip
+                | EventKind::TripCleared
+                | EventKind::DaemonStarted
+                | EventKind::DaemonStopping
+                | EventKind::BusLost
+                | EventKind::BusRecovered)
+        )
+    }
     /// The name of `reason` interpreted according to `kind`, if it is a known value.
     pub fn reason_name(&self) -> Option<&'static str> {
         match self.kind().ok()? {
-            EventKind::GuardTrip
-            | EventKind::RunEnded
-            | EventKind::BusFault
-            | EventKind::SetpointRefused => {
+            EventKind::GuardTrip | EventKind::RunEnded | EventKind::TripCleared => {
                 TripReason::try_from(self.reason).ok().map(TripReason::name)
+            }
+            EventKind::SetpointRefused => {
+                RefusalReason::try_from(self.reason).ok().map(RefusalReason::name)
             }
             EventKind::ClientCommand => {
                 ControlKind::try_from(self.reason).ok().map(ControlKind::name)

@@ -29,12 +29,12 @@ fn state(seq: u64) -> State {
 
 #[test]
 fn layouts_are_fixed() {
-    assert_eq!((size_of::<State>(), align_of::<State>()), (256, 8));
+    assert_eq!((size_of::<State>(), align_of::<State>()), (264, 8));
     assert_eq!((size_of::<Setpoint>(), align_of::<Setpoint>()), (24, 8));
-    assert_eq!((size_of::<Event>(), align_of::<Event>()), (136, 8));
+    assert_eq!((size_of::<Event>(), align_of::<Event>()), (280, 8));
     assert_eq!((size_of::<Timing>(), align_of::<Timing>()), (120, 8));
     assert_eq!(size_of::<ControlRequest>(), 592);
-    assert_eq!(size_of::<ControlResponse>(), 120);
+    assert_eq!(size_of::<ControlResponse>(), 264);
     // offsets the Python mirror relies on
     assert_eq!(offset_of!(State, seq), 0);
     assert_eq!(offset_of!(State, t_run_s), 24);
@@ -45,6 +45,10 @@ fn layouts_are_fixed() {
     assert_eq!(offset_of!(State, goal_current_register), 248);
     assert_eq!(offset_of!(State, saturated), 252);
     assert_eq!(offset_of!(State, alert), 255);
+    assert_eq!(offset_of!(State, device_goal_current), 256);
+    assert_eq!(offset_of!(State, device_torque_enable), 258);
+    assert_eq!(offset_of!(State, link), 260);
+    assert_eq!(offset_of!(State, safe), 261);
     assert_eq!(offset_of!(Event, kind), 32);
     assert_eq!(offset_of!(Event, detail), 40);
     assert_eq!(offset_of!(ControlRequest, kind), 584);
@@ -65,12 +69,12 @@ fn type_names_are_versioned() {
     assert_eq!(
         names,
         [
-            "npid::State.v1",
+            "npid::State.v2",
             "npid::Setpoint.v1",
-            "npid::Event.v1",
+            "npid::Event.v2",
             "npid::Timing.v1",
             "npid::ControlRequest.v1",
-            "npid::ControlResponse.v1"
+            "npid::ControlResponse.v2"
         ]
     );
 }
@@ -279,7 +283,7 @@ fn control_request_response_round_trip() {
     // Server side (the daemon's IPC thread): poll, validate, answer.
     let deadline = Instant::now() + Duration::from_secs(5);
     let active = loop {
-        if let Some(a) = daemon.control.receive().unwrap() {
+        if let Some(a) = daemon.controls[0].1.receive().unwrap() {
             break a;
         }
         assert!(Instant::now() < deadline, "request never arrived");

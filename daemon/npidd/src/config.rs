@@ -49,6 +49,19 @@ pub struct BusSection {
     /// cycle (needed at 1 kHz) and checks the Bus Watchdog in the health slot instead.
     #[serde(default)]
     pub goal_write: GoalWrite,
+    /// Another process (not lock-aware) has the bus device open: "warn" (default; an event and
+    /// a log line naming its pid, the bus is used anyway) or "refuse" (the port is not used
+    /// until the other process has closed it; npidd retries).
+    #[serde(default)]
+    pub foreign_open: ForeignOpen,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ForeignOpen {
+    #[default]
+    Warn,
+    Refuse,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
@@ -109,6 +122,10 @@ pub struct IpcSection {
     /// Service-name prefix (`PREFIX/joint/<name>/state`, ...).
     #[serde(default = "default_prefix")]
     pub prefix: String,
+    /// Where the prefix lock lives (one daemon per prefix); default /run/npid (falls back to
+    /// $XDG_RUNTIME_DIR/npid or /tmp/npid-<uid> when /run/npid cannot be created). Relative to
+    /// the daemon config's folder.
+    pub lock_dir: Option<PathBuf>,
 }
 
 fn default_prefix() -> String {
@@ -117,7 +134,7 @@ fn default_prefix() -> String {
 
 impl Default for IpcSection {
     fn default() -> Self {
-        IpcSection { prefix: default_prefix() }
+        IpcSection { prefix: default_prefix(), lock_dir: None }
     }
 }
 
@@ -193,6 +210,22 @@ struct File {
     joint: Vec<JointSection>,
 }
 
+impl Joint {
+    /// The safe state of this joint for the bus sequences (npidd and the supervisor's
+    /// take-over use the same): `safe_state = "hold"`, or torque off, restoring the controller's
+    /// `startup.default_mode` when `startup.restore_mode` is set.
+    pub fn safe(&self) -> dynamixel::sequence::SafeState {
+        use dynamixel::sequence::SafeState as S;
+        match self.safe_state {
+            SafeState::Hold => S::Hold,
+            SafeState::TorqueOff if self.controller.startup.restore_mode => {
+                S::RestoreMode(self.controller.startup.default_mode)
+            }
+            SafeState::TorqueOff => S::TorqueOff,
+        }
+    }
+}
+
 /// One joint, resolved: its model and its validated controller config.
 #[derive(Debug, Clone)]
 pub struct Joint {
@@ -221,6 +254,11 @@ pub struct DaemonConfig {
 }
 
 impl DaemonConfig {
+    /// The prefix lock's folder ([`crate::prefix_lock::resolve_dir`]).
+    pub fn lock_dir(&self) -> PathBuf {
+        crate::prefix_lock::resolve_dir(self.ipc.lock_dir.as_deref())
+    }
+
     pub fn load(path: &Path) -> Result<DaemonConfig, ConfigError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path)
@@ -389,11 +427,13 @@ impl DaemonConfig {
                 format!("joint `{}` runs at {} Hz, joint `{}` at {} Hz: set loop.rate_hz to run them together", j.name, j.controller.run.rate, joints[0].name, rate_hz),
             ));
         }
+        let mut ipc = f.ipc;
+        ipc.lock_dir = ipc.lock_dir.map(|d| dir.join(d));
         Ok(DaemonConfig {
             path: path.to_path_buf(),
             bus: f.bus,
             loop_: f.loop_,
-            ipc: f.ipc,
+            ipc,
             trip_file: f.state.trip_file.map(|t| dir.join(t)),
             joints,
             rate_hz,

@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use tokio::io::{AsyncRead, AsyncWrite};
 
-use dynamixel::control_table::{addr, PRESENT_BLOCK};
-use dynamixel::units::PresentBlock;
+use dynamixel::control_table::{addr, PRESENT_BLOCK, WATCH_BLOCK};
+use dynamixel::units::{PresentBlock, WatchBlock};
 use dynamixel::{Error as BusError, Master};
 use npid::guard::Trip;
 use npid::{Joint as Controller, Measurement, Sample, StepError};
@@ -50,6 +50,22 @@ pub struct JointSlot {
     pub fault: Option<Fault>,
     /// Read in the low-rate health slot.
     pub health: Health,
+    /// What the device last reported of torque, goals and watchdog (idle watch, safe state).
+    pub device: WatchBlock,
+    /// Whether the safe state was read back as intended.
+    pub safe: SafeStatus,
+}
+
+/// The safe state of a joint as last verified on the device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SafeStatus {
+    /// Armed or running: not meant to be in the safe state.
+    #[default]
+    NotApplicable,
+    /// Read back as intended at period index `since_k`.
+    Verified { since_k: u64 },
+    /// Not confirmed (the device did not answer, or disagreed): retried.
+    Unverified,
 }
 
 impl JointSlot {
@@ -65,6 +81,8 @@ impl JointSlot {
             goal_register: 0,
             fault: None,
             health: Default::default(),
+            device: Default::default(),
+            safe: SafeStatus::Unverified,
         }
     }
 }
@@ -94,6 +112,7 @@ pub struct Cycle<T> {
     pub joints: Vec<JointSlot>,
     ids: Vec<u8>,
     read_buf: Vec<u8>,
+    watch_buf: Vec<u8>,
     write_buf: Vec<u8>,
     fast_read: bool,
     /// Wait for the Goal Current write's status (one joint) or not (Sync Write, no reply).
@@ -119,6 +138,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
             joints,
             ids,
             read_buf: vec![0; n * PRESENT_BLOCK.1 as usize],
+            watch_buf: vec![0; n * WATCH_BLOCK.1 as usize],
             write_buf: vec![0; n * 2],
             fast_read,
             ack_writes: true,
@@ -175,6 +195,38 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
             bus_ok: ok,
             bus_time: started.elapsed(),
             used_fast_read: used_fast,
+            consecutive_errors: self.consecutive_errors + (!ok) as u32,
+            bus_errors_total: self.bus_errors_total + (!ok) as u64,
+        }
+    }
+
+    /// The idle watch: one Sync Read of the [`WATCH_BLOCK`] of every joint (Torque Enable,
+    /// Hardware Error Status, Bus Watchdog, Goal Current, Goal Position and the present block),
+    /// so that a foreign write or motion while npidd does not drive is seen within a cycle.
+    pub async fn read_watch(&mut self) -> CycleReport {
+        let started = Instant::now();
+        let result = self
+            .master
+            .sync_read(WATCH_BLOCK.0, WATCH_BLOCK.1, &self.ids, &mut self.watch_buf)
+            .await;
+        if let Ok(alerts) = &result {
+            const L: usize = WatchBlock::LEN;
+            for (i, j) in self.joints.iter_mut().enumerate() {
+                let block: &[u8; L] =
+                    self.watch_buf[i * L..i * L + L].try_into().expect("72-byte chunks");
+                j.device = WatchBlock::decode(block);
+                j.present = j.device.present;
+                j.alert = alerts.get(i);
+            }
+        }
+        let ok = result.is_ok();
+        if let Err(e) = &result {
+            self.last_error = Some(describe(e));
+        }
+        CycleReport {
+            bus_ok: ok,
+            bus_time: started.elapsed(),
+            used_fast_read: false,
             consecutive_errors: self.consecutive_errors + (!ok) as u32,
             bus_errors_total: self.bus_errors_total + (!ok) as u64,
         }
@@ -295,6 +347,13 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
         };
         if let Err(e) = &r {
             self.last_error = Some(describe(e));
+            // A goal write with a legal value refused with Data Range Error: the servo's Bus
+            // Watchdog expired (the master was silent too long, e.g. SIGSTOP), not a bus fault.
+            if let BusError::Device { id, number: dynamixel::ErrorNumber::DataRangeError, .. } = e {
+                if let Some(j) = self.joints.iter_mut().find(|j| j.id == *id) {
+                    j.fault.get_or_insert(Fault::Watchdog);
+                }
+            }
         }
         // Restore the read ID list.
         for (k, j) in self.joints.iter().enumerate() {

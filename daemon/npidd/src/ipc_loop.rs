@@ -86,8 +86,28 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
             }
         }
         while let Some(e) = p.event_rx.pop() {
-            if e.kind() == Ok(EventKind::GuardTrip) {
-                tracing::warn!(value = e.value, "guard trip: {}", e.detail());
+            // Causes go to stderr (the journal) too, not only to subscribers.
+            match e.kind() {
+                Ok(
+                    k @ (EventKind::GuardTrip
+                    | EventKind::BusLost
+                    | EventKind::BusFault
+                    | EventKind::ForeignWrite
+                    | EventKind::UnexpectedMotion
+                    | EventKind::ForeignOpener
+                    | EventKind::SafeStateUnverified),
+                ) => tracing::warn!(value = e.value, "{k}: {}", e.detail()),
+                Ok(
+                    k @ (EventKind::BusRecovered
+                    | EventKind::SafeStateVerified
+                    | EventKind::TripCleared),
+                ) => {
+                    tracing::info!("{k}: {}", e.detail())
+                }
+                _ => {}
+            }
+            if e.is_lifecycle() {
+                let _ = daemon.lifecycle.send_copy(e);
             }
             let _ = daemon.events.send_copy(e);
         }
@@ -138,73 +158,82 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
                 true
             }
         });
-        // New requests.
-        while let Ok(Some(active)) = daemon.control.receive() {
-            let req = *active.payload();
-            let state = RunState::try_from(p.health.run_state.load(Ordering::Relaxed))
-                .unwrap_or(RunState::Idle);
-            // The client's request_id is echoed; internally a unique id matches replies.
-            let id = next_internal_id;
-            next_internal_id += 1;
-            let refuse = |reason: RefusalReason, detail: &str| {
-                ControlResponse::refused(req.request_id, reason, state, detail)
-            };
-            if rt_done {
-                let _ = active.send_copy(refuse(RefusalReason::BusDown, "the daemon is stopping"));
-                continue;
-            }
-            let cmd = match req.kind() {
-                Err(k) => {
-                    let _ = active.send_copy(refuse(
-                        RefusalReason::BadRequest,
-                        &format!("control kind {k} is undefined"),
-                    ));
+        // New requests, from every client role's control service (the general one first; a
+        // foreign client flooding it cannot starve the others: each is drained to empty).
+        for (_, server) in &daemon.controls {
+            while let Ok(Some(active)) = server.receive() {
+                let req = *active.payload();
+                let state = RunState::try_from(p.health.run_state.load(Ordering::Relaxed))
+                    .unwrap_or(RunState::Idle);
+                // The client's request_id is echoed; internally a unique id matches replies.
+                let id = next_internal_id;
+                next_internal_id += 1;
+                let refuse = |reason: RefusalReason, detail: &str| {
+                    ControlResponse::refused(req.request_id, reason, state, detail)
+                };
+                if rt_done {
+                    let _ =
+                        active.send_copy(refuse(RefusalReason::BusDown, "the daemon is stopping"));
                     continue;
                 }
-                Ok(ControlKind::Status) => RtCommand::Status { request_id: id },
-                Ok(ControlKind::Arm) => RtCommand::Arm { request_id: id },
-                Ok(ControlKind::Disarm) => RtCommand::Disarm { request_id: id },
-                Ok(ControlKind::Stop) => RtCommand::Stop { request_id: id },
-                Ok(ControlKind::ClearTrip) => RtCommand::ClearTrip { request_id: id },
-                Ok(ControlKind::SetParams) => {
-                    let r = set_params(&mut setup, &req);
-                    let resp = match r {
-                        Ok(()) => {
-                            let mut ok = ControlResponse::accepted(req.request_id, state, 0);
-                            ipc::write_text(&mut ok.detail, "accepted: applies from the next run");
-                            let mut ev = Event::new(EventKind::ParamsChanged, req.joint, 0);
-                            ev.t_mono_ns = MonoTime::now().as_nanos();
-                            ev.value = req.param_count as f64;
-                            let _ = daemon.events.send_copy(ev);
-                            ok
-                        }
-                        Err(e) => refuse(e.reason, &e.detail),
-                    };
-                    let _ = active.send_copy(resp);
-                    continue;
-                }
-                Ok(ControlKind::StartRun) => {
-                    match plan::plan_for(&setup.configs, &setup.files, &req) {
-                        Ok(plan) => RtCommand::Start { request_id: id, plan: Box::new(plan) },
-                        Err(e) => {
-                            let _ = active.send_copy(refuse(e.reason, &e.detail));
-                            continue;
+                let cmd = match req.kind() {
+                    Err(k) => {
+                        let _ = active.send_copy(refuse(
+                            RefusalReason::BadRequest,
+                            &format!("control kind {k} is undefined"),
+                        ));
+                        continue;
+                    }
+                    Ok(ControlKind::Status) => RtCommand::Status { request_id: id },
+                    Ok(ControlKind::Arm) => RtCommand::Arm { request_id: id },
+                    Ok(ControlKind::Disarm) => RtCommand::Disarm { request_id: id },
+                    Ok(ControlKind::Stop) => RtCommand::Stop { request_id: id },
+                    Ok(ControlKind::ClearTrip) => RtCommand::ClearTrip { request_id: id },
+                    Ok(ControlKind::SetParams) => {
+                        let r = set_params(&mut setup, &req);
+                        let resp = match r {
+                            Ok(()) => {
+                                let mut ok = ControlResponse::accepted(req.request_id, state, 0);
+                                ipc::write_text(
+                                    &mut ok.detail,
+                                    "accepted: applies from the next run",
+                                );
+                                let mut ev = Event::new(EventKind::ParamsChanged, req.joint, 0);
+                                ev.t_mono_ns = MonoTime::now().as_nanos();
+                                ev.value = req.param_count as f64;
+                                let _ = daemon.events.send_copy(ev);
+                                ok
+                            }
+                            Err(e) => refuse(e.reason, &e.detail),
+                        };
+                        let _ = active.send_copy(resp);
+                        continue;
+                    }
+                    Ok(ControlKind::StartRun) => {
+                        match plan::plan_for(&setup.configs, &setup.files, &req) {
+                            Ok(plan) => RtCommand::Start { request_id: id, plan: Box::new(plan) },
+                            Err(e) => {
+                                let _ = active.send_copy(refuse(e.reason, &e.detail));
+                                continue;
+                            }
                         }
                     }
-                }
-            };
-            match p.cmd_tx.push(cmd) {
-                Ok(()) => pending.push((id, req.request_id, Instant::now(), active)),
-                Err(_) => {
-                    let _ = active
-                        .send_copy(refuse(RefusalReason::Busy, "too many commands in flight"));
+                };
+                match p.cmd_tx.push(cmd) {
+                    Ok(()) => pending.push((id, req.request_id, Instant::now(), active)),
+                    Err(_) => {
+                        let _ = active
+                            .send_copy(refuse(RefusalReason::Busy, "too many commands in flight"));
+                    }
                 }
             }
         }
         // Setpoints.
         for (k, j) in daemon.joints.iter().enumerate() {
-            while let Ok(Some(s)) = j.setpoint.receive() {
-                p.setpoint_tx.push(SetpointMsg { joint: k as u8, setpoint: *s.payload() });
+            for sub in &j.setpoints {
+                while let Ok(Some(s)) = sub.receive() {
+                    p.setpoint_tx.push(SetpointMsg { joint: k as u8, setpoint: *s.payload() });
+                }
             }
         }
         while let Ok(old) = p.garbage_rx.pop() {
@@ -241,7 +270,9 @@ pub fn run(daemon: ipc::Daemon, mut setup: IpcSetup, mut p: IpcPorts) {
         let cycles = p.health.cycles.load(Ordering::Relaxed);
         if now.duration_since(last_beat) >= Duration::from_millis(100) {
             last_beat = now;
-            let advancing = cycles != last_cycles;
+            // Advancing cycles, or a bus sequence blocking them on purpose (pre-centring,
+            // reconnecting): the daemon works as designed.
+            let advancing = cycles != last_cycles || p.health.busy.load(Ordering::Relaxed);
             last_cycles = cycles;
             if advancing {
                 let _ = daemon.beat();

@@ -20,8 +20,9 @@ use npidd::config::DaemonConfig;
 use npidd::exit;
 use npidd::ipc_loop::{self, IpcPorts, IpcSetup};
 use npidd::notify::Notifier;
+use npidd::prefix_lock::PrefixLock;
 use npidd::rt::{ring, stats, thread};
-use npidd::rt_loop::{ActiveTrip, Health, RtPorts, Runner};
+use npidd::rt_loop::{ActiveTrip, Exit, Health, RtPorts, Runner};
 use npidd::trip_file::TripFile;
 
 #[derive(Parser, Debug)]
@@ -96,6 +97,33 @@ fn lock_port(fd: i32, port: &std::path::Path) -> Result<(), String> {
     Ok(())
 }
 
+/// Opens and locks the bus port; the loop calls it again after an outage.
+fn open_port(port: &std::path::Path, baud: u32) -> Result<tokio_serial::SerialStream, String> {
+    let p = serial::open(&port.display().to_string(), baud)
+        .map_err(|e| format!("{}: {e}", port.display()))?;
+    lock_port(p.as_raw_fd(), port)?;
+    check_latency_timer(port);
+    Ok(p)
+}
+
+/// The trip file must be writable before anything moves: a trip that cannot be persisted would
+/// be forgotten by a restart.
+fn check_trip_file(path: Option<&std::path::Path>) -> Result<(), String> {
+    let Some(p) = path else { return Ok(()) };
+    let dir = p.parent().unwrap_or(std::path::Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let probe = p.with_extension("probe");
+    std::fs::write(&probe, b"").map_err(|e| format!("cannot write in {}: {e}", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    if p.exists() {
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(p)
+            .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+    }
+    Ok(())
+}
+
 enum Startup {
     Ready(String),
     Failed(u8, String),
@@ -138,6 +166,23 @@ fn main() -> ExitCode {
             tracing::warn!(joint = %j.name, "deploy.torque_to_current = {have} raw/(N*m), but a {} has {want:.1}: currents will be scaled wrongly", j.model);
         }
     }
+    if let Err(e) = check_trip_file(cfg.trip_file.as_deref()) {
+        eprintln!("npidd: {}: key `state.trip_file`: {e}", cfg.path.display());
+        return ExitCode::from(exit::CONFIG);
+    }
+    // One daemon per prefix: claimed before any service is opened, held to the end.
+    let lock_dir = cfg.lock_dir();
+    let _prefix_lock = match PrefixLock::acquire(&lock_dir, &cfg.ipc.prefix) {
+        Ok(l) => l,
+        Err(e @ npidd::prefix_lock::LockError::Held { .. }) => {
+            eprintln!("npidd: {e}");
+            return ExitCode::from(exit::PREFIX_IN_USE);
+        }
+        Err(e) => {
+            eprintln!("npidd: {}: key `ipc.lock_dir`: {e}", cfg.path.display());
+            return ExitCode::from(exit::CONFIG);
+        }
+    };
     let trip_file = TripFile::new(cfg.trip_file.clone());
     let initial_trip = trip_file.load().map(|t| {
         tracing::warn!(
@@ -273,7 +318,18 @@ fn main() -> ExitCode {
     let notifier = Notifier::from_env();
     let mut ready = false;
     let mut code = None;
+    let mut link_seen = u8::MAX;
     while !rt.is_finished() {
+        let link = health.link.load(Ordering::Relaxed);
+        if ready && link != link_seen {
+            link_seen = link;
+            let s = if link == ipc::LinkState::Up as u8 {
+                format!("STATUS=bus {} up", cfg.bus.port.display())
+            } else {
+                format!("STATUS=waiting for bus {} (reconnecting)", cfg.bus.port.display())
+            };
+            notifier.send(&s);
+        }
         if SIGNALLED.load(Ordering::Relaxed) {
             health.stop.store(true, Ordering::Relaxed);
         }
@@ -301,8 +357,20 @@ fn main() -> ExitCode {
         }
     }
     notifier.send("STOPPING=1");
+    // A failure reported just before the thread ended must still be printed.
+    while let Ok(m) = startup_rx.try_recv() {
+        if let Startup::Failed(c, why) = m {
+            eprintln!("npidd: {why}");
+            code.get_or_insert(c);
+        }
+    }
     let rt_code = match rt.join() {
-        Ok(c) => c,
+        Ok(Exit { code, message }) => {
+            if let Some(m) = message {
+                eprintln!("npidd: {m}");
+            }
+            code
+        }
         Err(_) => {
             // The RT thread panicked: the Bus Watchdog stops the motor within its timeout; make
             // the actuator safe explicitly as well.
@@ -323,68 +391,39 @@ fn rt_main(
     trip: Option<ActiveTrip>,
     run_on_start: Option<Box<npidd::plan::RunPlan>>,
     startup: mpsc::Sender<Startup>,
-) -> u8 {
+) -> Exit {
     let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
         Ok(r) => r,
         Err(e) => {
             let _ = startup.send(Startup::Failed(exit::RT, format!("runtime: {e}")));
-            return exit::RT;
+            return Exit { code: exit::RT, message: None };
         }
     };
     let health = Arc::clone(&ports.health);
-    let code = runtime.block_on(async move {
-        let port_path = cfg.bus.port.clone();
-        check_latency_timer(&port_path);
-        let port = match serial::open(&port_path.display().to_string(), cfg.bus.baud) {
-            Ok(p) => p,
-            Err(e) => {
-                let _ = startup.send(Startup::Failed(exit::BUS_STARTUP, format!("{}: {e}", port_path.display())));
-                return exit::BUS_STARTUP;
+    let exit = runtime.block_on(async move {
+        let (port, baud) = (cfg.bus.port.clone(), cfg.bus.baud);
+        let opener = Box::new(move || open_port(&port, baud));
+        let mut runner = Runner::new(cfg.clone(), opener, ports, trip);
+        // An absent port or silent devices are not fatal: the loop reconnects with backoff.
+        let what = match runner.connect().await {
+            Ok(found) => found,
+            Err(Some(e)) => {
+                let _ = startup.send(Startup::Failed(e.code, e.message.unwrap_or_default()));
+                return Exit { code: exit::WRONG_DEVICE, message: None };
+            }
+            Err(None) => {
+                tracing::warn!(
+                    "bus {} not reachable yet (absent, locked, or no answer from the joints): waiting for it, safe state pending",
+                    cfg.bus.port.display()
+                );
+                format!("waiting for bus {}", cfg.bus.port.display())
             }
         };
-        if let Err(e) = lock_port(port.as_raw_fd(), &port_path) {
-            let _ = startup.send(Startup::Failed(exit::BUS_STARTUP, e));
-            return exit::BUS_STARTUP;
-        }
-        let mut master = Master::new(port, cfg.bus.baud);
-        master.set_margin(Duration::from_secs_f64(cfg.bus.reply_margin_ms / 1000.0));
-        let mut trip = trip;
-        let mut found = Vec::new();
-        for (k, j) in cfg.joints.iter().enumerate() {
-            // A lost reply is retried; a wrong model or a silent device is refused.
-            let mut found_id = sequence::identify(&mut master, j.id, Some(j.model)).await;
-            for _ in 1..npidd::rt_loop::ATTEMPTS {
-                match &found_id {
-                    Err(e) if matches!(e.kind(), dynamixel::ErrorKind::Timeout | dynamixel::ErrorKind::Corrupt) => {
-                        found_id = sequence::identify(&mut master, j.id, Some(j.model)).await;
-                    }
-                    _ => break,
-                }
-            }
-            match found_id {
-                Ok(id) => {
-                    if id.alert {
-                        tracing::warn!(joint = %j.name, "hardware error latched (status {:#04x}): runs are blocked until a clear (which reboots the servo)", id.hardware_error_status);
-                        trip.get_or_insert(ActiveTrip { joint: k as u8, reason: TripReason::DeviceAlert, value: id.hardware_error_status as f64 });
-                    }
-                    found.push(format!("{} = ID {} {} fw {}", j.name, j.id, id.model, id.firmware_version));
-                }
-                Err(e) => {
-                    let _ = startup.send(Startup::Failed(exit::BUS_STARTUP, format!("joint `{}` (ID {}): {e}", j.name, j.id)));
-                    return exit::BUS_STARTUP;
-                }
-            }
-        }
-        let mut runner = Runner::new(cfg, master, ports, trip);
-        if let Err(e) = runner.safe_all().await {
-            let _ = startup.send(Startup::Failed(exit::BUS_STARTUP, format!("safe state at startup: {e}")));
-            return exit::BUS_STARTUP;
-        }
-        let _ = startup.send(Startup::Ready(found.join(", ")));
+        let _ = startup.send(Startup::Ready(what));
         runner.run(run_on_start).await
     });
     health.done.store(true, Ordering::Relaxed);
-    code
+    exit
 }
 
 /// After a panic of the control thread: open the bus again and make every joint safe.
@@ -397,7 +436,8 @@ fn emergency_safe(cfg: &DaemonConfig) {
         let mut m = Master::new(port, cfg.bus.baud);
         m.set_margin(Duration::from_secs_f64(cfg.bus.reply_margin_ms / 1000.0));
         for j in &cfg.joints {
-            let _ = sequence::make_safe(&mut m, j.id).await;
+            let _ = sequence::make_safe_retrying(&mut m, j.id, j.safe(), npidd::rt_loop::ATTEMPTS)
+                .await;
         }
     });
 }

@@ -90,10 +90,16 @@ pub fn apply_reference(cfg: &Config, spec: &ReferenceSpec, file: &str) -> Result
             *dst = v;
         }
     };
+    // duration_s: 0 or NaN = configured, +inf = until stopped (ReferenceSpec's contract).
+    if spec.duration_s < 0.0 {
+        return Err(Refusal::new(
+            RefusalReason::OutOfEnvelope,
+            format!("reference duration_s = {} is negative", spec.duration_s),
+        ));
+    }
     for (name, v) in [
         ("amplitude_deg", spec.amplitude_deg),
         ("frequency_hz", spec.frequency_hz),
-        ("duration_s", spec.duration_s),
         ("soft_start_s", spec.soft_start_s),
         ("step_deg", spec.step_deg),
         ("step_time_s", spec.step_time_s),
@@ -116,7 +122,9 @@ pub fn apply_reference(cfg: &Config, spec: &ReferenceSpec, file: &str) -> Result
     set(&mut c.reference.amplitude_deg, spec.amplitude_deg);
     set(&mut c.reference.frequency_hz, spec.frequency_hz);
     set(&mut c.reference.soft_start_sec, spec.soft_start_s);
-    set(&mut c.run.duration, spec.duration_s);
+    if spec.duration_s.is_finite() && spec.duration_s > 0.0 {
+        c.run.duration = spec.duration_s;
+    }
     if !spec.step_deg.is_nan() {
         c.reference.step_delta_deg = Some(spec.step_deg);
         c.reference.step_sequence_deg = None;
@@ -165,7 +173,9 @@ pub fn plan_for(
         let c = apply_params(cfg, &params, file)?;
         out.push(apply_reference(&c, &req.reference, file)?);
     }
-    let duration_s = out[0].run.duration;
+    // +inf: until stopped (the configs keep their finite duration, which validation requires).
+    let duration_s =
+        if req.reference.duration_s == f64::INFINITY { f64::INFINITY } else { out[0].run.duration };
     let external = out[0].reference.reference_shape == CfgShape::External;
     let n = out.len();
     Ok(RunPlan {
@@ -213,6 +223,24 @@ mod tests {
         assert_eq!(
             apply_reference(&headline(), &spec, "headline").unwrap_err().reason,
             RefusalReason::NotFinite
+        );
+    }
+
+    #[test]
+    fn duration_zero_is_configured_and_inf_runs_until_stopped() {
+        let configured = headline().run.duration;
+        let mut req = ControlRequest::start_run(1, ReferenceSpec::default());
+        req.reference.duration_s = 0.0;
+        let files = ["headline".to_string()];
+        let p = plan_for(&[headline()], &files, &req).unwrap();
+        assert_eq!(p.duration_s, configured);
+        req.reference.duration_s = f64::INFINITY;
+        let p = plan_for(&[headline()], &files, &req).unwrap();
+        assert_eq!(p.duration_s, f64::INFINITY);
+        req.reference.duration_s = -1.0;
+        assert_eq!(
+            plan_for(&[headline()], &files, &req).unwrap_err().reason,
+            RefusalReason::OutOfEnvelope
         );
     }
 }

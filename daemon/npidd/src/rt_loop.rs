@@ -5,6 +5,13 @@
 //! Steady-state cycles allocate nothing (tests/daemon_alloc.rs); commands (arm, start, clear) are
 //! handled between cycles and may block on the bus for the pre-centring, after which the
 //! schedule is re-based so the pause is not counted as an overrun.
+//!
+//! Safety under faults (issue 8): the safe state is a verified postcondition (written, read
+//! back, retried until it holds, also while the bus is away); while not driving, every cycle
+//! reads the [`WATCH_BLOCK`](dynamixel::control_table::WATCH_BLOCK) so a foreign write or an
+//! unexpected motion is an event and is made safe; a bus outage closes the port, reopens it
+//! with backoff, re-identifies every joint and re-verifies the safe state, and runs are accepted
+//! again only on an explicit command (a run that was cut off trips and needs a clear).
 
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
@@ -14,14 +21,18 @@ use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncWrite};
 
 use dynamixel::control_table::addr;
-use dynamixel::sequence::{self, CurrentMode, Precentre, SleepUnless};
-use dynamixel::Master;
-use ipc::{ControlResponse, Event, EventKind, RefusalReason, RunState, TextWriter, TripReason};
+use dynamixel::sequence::{self, CurrentMode, Precentre, SafeState, SleepUnless};
+use dynamixel::{ErrorKind, Master};
+use ipc::{
+    ControlResponse, Event, EventKind, LinkState, RefusalReason, RunState, SafeCheck, TextWriter,
+    TripReason,
+};
 use npid::guard::TripReason as GuardReason;
 use npid::reference::Reference;
 
-use crate::config::{DaemonConfig, SafeState};
-use crate::cycle::{Cycle, Fault, JointSlot};
+use crate::config::{DaemonConfig, ForeignOpen};
+use crate::cycle::{Cycle, Fault, JointSlot, SafeStatus};
+use crate::link::LinkPort;
 use crate::messages::{RtCommand, SetpointMsg, StateMsg};
 use crate::plan::RunPlan;
 use crate::rt::clock::{MonoTime, Period};
@@ -30,6 +41,25 @@ use crate::rt::stats::{CycleSample, StatsRecorder};
 
 /// Tries of the bus sequences (arm, safe state) before giving up.
 pub const ATTEMPTS: usize = 3;
+
+/// The lowest firmware with a Bus Watchdog (XM430/XH430 e-Manual: v38). A servo without one
+/// would not stop by itself if npidd died: refused when `bus.bus_watchdog` is set.
+pub const MIN_FIRMWARE_WITH_WATCHDOG: u8 = 38;
+
+/// Present Velocity above this (LSB, 0.229 rpm each) while a joint sits torque-off in its safe
+/// state is reported as unexpected motion.
+const MOTION_LSB: i32 = 4;
+
+/// Opens the bus port (a new descriptor each call): injected so the loop knows nothing of how
+/// (a serial device with flock + TIOCEXCL in npidd; anything in tests).
+pub type Opener<T> = Box<dyn FnMut() -> Result<T, String>>;
+
+/// Why the loop ended badly enough to say so on stderr.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Exit {
+    pub code: u8,
+    pub message: Option<String>,
+}
 
 /// Shared with the other threads: atomics only.
 #[derive(Default)]
@@ -50,6 +80,11 @@ pub struct Health {
     pub trip_run_id: AtomicU64,
     /// Incremented when a trip is cleared.
     pub clear_seq: AtomicU64,
+    /// A bus sequence is blocking the cycle on purpose (pre-centring, reconnecting): the daemon
+    /// works as designed, so the IPC thread keeps feeding the systemd watchdog.
+    pub busy: AtomicBool,
+    /// [`LinkState`] as u8 (the IPC thread reports changes as systemd STATUS=).
+    pub link: AtomicU8,
 }
 
 /// The RT thread's ends of the rings.
@@ -94,9 +129,37 @@ pub fn trip_reason(f: &Fault) -> (TripReason, f64) {
     }
 }
 
+/// A bus outage in progress.
+#[derive(Debug, Clone, Copy)]
+struct Outage {
+    since: MonoTime,
+    /// Period index of the next reconnect attempt.
+    next_try_k: u64,
+    /// Current backoff, in periods (doubles up to about 2 s).
+    backoff: u64,
+    attempts: u32,
+}
+
 pub struct Runner<T> {
     pub cfg: DaemonConfig,
-    pub cycle: Cycle<T>,
+    pub cycle: Cycle<LinkPort<T>>,
+    open_port: Opener<T>,
+    /// `Some` while the bus is down.
+    outage: Option<Outage>,
+    /// Model and firmware each joint answered with (checked again after an outage).
+    identities: Vec<Option<sequence::Identity>>,
+    /// Period index of the next retry of an unverified safe state.
+    next_safe_retry_k: u64,
+    /// Per joint: period index before which no further foreign-write / motion event is sent.
+    quiet_until_k: Vec<u64>,
+    /// Per joint: a SafeStateUnverified event was sent and not yet followed by SafeStateVerified.
+    unverified_reported: Vec<bool>,
+    /// Per joint: Goal Position of a `hold` safe state, as read back.
+    held_position: Vec<i32>,
+    /// Idle watch every this many periods (about 50 Hz; every cycle at low rates).
+    watch_every: u64,
+    /// A fatal condition found by the loop (a wrong device after an outage).
+    fatal: Option<Exit>,
     pub ports: RtPorts,
     pub state: RunState,
     pub trip: Option<ActiveTrip>,
@@ -116,19 +179,23 @@ pub struct Runner<T> {
     next_health_k: u64,
     /// The period index of the current tick (skipped periods included).
     run_k: u64,
-    /// Consecutive failed cycles after which the bus counts as lost (exit BUS_LOST).
+    /// Consecutive failed cycles after which the bus counts as down (an outage).
     bus_lost_cycles: u32,
     /// Joint names for event texts (leaked once at startup so formatting borrows nothing).
     names: Vec<&'static str>,
 }
 
 impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
+    /// A runner with the bus not yet open: [`Runner::connect`] (or the loop, with backoff)
+    /// opens it with `open_port`.
     pub fn new(
         cfg: DaemonConfig,
-        master: Master<T>,
+        open_port: Opener<T>,
         ports: RtPorts,
         trip: Option<ActiveTrip>,
     ) -> Self {
+        let mut master = Master::new(LinkPort::closed(), cfg.bus.baud);
+        master.set_margin(Duration::from_secs_f64(cfg.bus.reply_margin_ms / 1000.0));
         let joints: Vec<JointSlot> = cfg
             .joints
             .iter()
@@ -140,9 +207,20 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         cycle.ack_writes = cfg.bus.goal_write == crate::config::GoalWrite::Ack;
         let period =
             Period::new(Duration::from_secs_f64(1.0 / cfg.rate_hz)).expect("a validated rate");
-        // 10 s without one good cycle: the bus is gone.
-        let bus_lost_cycles = (10.0 * cfg.rate_hz).ceil() as u32;
+        // As many failed cycles as trip a running joint: then the bus counts as down (an I/O
+        // error on the port counts at once).
+        let bus_lost_cycles = cfg.bus.max_consecutive_errors;
+        let watch_every = (cfg.rate_hz / 50.0).ceil().max(1.0) as u64;
         Runner {
+            open_port,
+            outage: Some(Outage { since: MonoTime::now(), next_try_k: 0, backoff: 1, attempts: 0 }),
+            identities: vec![None; n],
+            next_safe_retry_k: 0,
+            quiet_until_k: vec![0; n],
+            unverified_reported: vec![false; n],
+            held_position: vec![0; n],
+            watch_every,
+            fatal: None,
             state: if trip.is_some() { RunState::Tripped } else { RunState::Idle },
             trip,
             cfg,
@@ -211,19 +289,17 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         self.ports.reply_tx.push(r);
     }
 
-    /// Startup: every joint in the safe state (watchdog cleared first: an expired one refuses
-    /// goal writes).
+    /// Every joint in the safe state, verified on the device (written, read back, up to
+    /// [`ATTEMPTS`] tries each). A joint that cannot be verified stays `Unverified` and the loop
+    /// keeps retrying it; the first error is returned.
     pub async fn safe_all(&mut self) -> Result<(), dynamixel::Error> {
+        self.safe_joints(ATTEMPTS).await
+    }
+
+    async fn safe_joints(&mut self, attempts: usize) -> Result<(), dynamixel::Error> {
         let mut first = Ok(());
         for k in 0..self.cycle.joints.len() {
-            // A lost reply must not leave a joint powered: try again.
-            let mut r = self.safe_joint(k).await;
-            for _ in 1..ATTEMPTS {
-                if r.is_ok() {
-                    break;
-                }
-                r = self.safe_joint(k).await;
-            }
+            let r = self.safe_joint(k, attempts).await;
             if first.is_ok() {
                 first = r;
             }
@@ -231,36 +307,321 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         first
     }
 
-    async fn safe_joint(&mut self, k: usize) -> Result<(), dynamixel::Error> {
+    async fn safe_joint(&mut self, k: usize, attempts: usize) -> Result<(), dynamixel::Error> {
         let id = self.cycle.joints[k].id;
+        let state = self.cfg.joints[k].safe();
         self.cycle.joints[k].running = false;
         self.cycle.joints[k].goal_register = 0;
-        let r = sequence::make_safe(&mut self.cycle.master, id).await;
-        let st = &self.cfg.joints[k].controller.startup;
-        if st.restore_mode && self.cfg.joints[k].safe_state == SafeState::TorqueOff {
-            // The paper's --restore-mode: back to the configured default mode (torque is off,
-            // so the EEPROM write is allowed).
-            let mode = st.default_mode;
-            self.cycle.master.write_u8(id, addr::OPERATING_MODE, mode).await?;
-            // The mode write reset Goal Current to Current Limit: back to 0.
-            self.cycle.master.write_i16(id, addr::GOAL_CURRENT, 0).await?;
+        let r = if self.outage.is_some() {
+            Err(dynamixel::Error::Closed)
+        } else {
+            sequence::make_safe_retrying(&mut self.cycle.master, id, state, attempts).await
+        };
+        let j = &mut self.cycle.joints[k];
+        match r {
+            Ok(report) => {
+                j.device = report.block;
+                j.present = report.block.present;
+                j.safe = SafeStatus::Verified { since_k: self.run_k };
+                self.held_position[k] = report.block.goal_position;
+                if std::mem::take(&mut self.unverified_reported[k]) {
+                    let name = self.names[k];
+                    self.event(
+                        EventKind::SafeStateVerified,
+                        k as u8,
+                        0,
+                        0.0,
+                        format_args!("joint {name} (ID {id}): safe state read back as intended"),
+                    );
+                }
+                Ok(())
+            }
+            Err(e) => {
+                j.safe = SafeStatus::Unverified;
+                if !self.unverified_reported[k] {
+                    self.unverified_reported[k] = true;
+                    let name = self.names[k];
+                    // Formatting the error allocates: this is a fault path, not the cycle.
+                    let why = e.to_string();
+                    self.event(
+                        EventKind::SafeStateUnverified,
+                        k as u8,
+                        0,
+                        f64::NAN,
+                        format_args!(
+                            "joint {name} (ID {id}): safe state not verified ({why}); retrying"
+                        ),
+                    );
+                }
+                Err(e)
+            }
         }
-        if self.cfg.joints[k].safe_state == SafeState::Hold {
-            // Hold the present position in position mode (gravity-loaded joints).
-            let m = &mut self.cycle.master;
-            // Position mode reports the one-turn position: read it after the switch.
-            m.write_u8(
-                id,
-                addr::OPERATING_MODE,
-                dynamixel::control_table::operating_mode::POSITION,
-            )
-            .await?;
-            m.write_i16(id, addr::GOAL_CURRENT, 0).await?;
-            let pos = m.read_i32(id, addr::PRESENT_POSITION).await?.data;
-            m.write_i32(id, addr::GOAL_POSITION, pos).await?;
-            m.write_u8(id, addr::TORQUE_ENABLE, 1).await?;
+    }
+
+    /// Opens the port (when closed), identifies every joint (model; firmware with a watchdog;
+    /// the same model and firmware as before an outage) and makes every joint safe, verified.
+    /// `Err(None)`: not reachable yet (stay down, retry); `Err(Some(exit))`: a wrong device.
+    pub async fn connect(&mut self) -> Result<String, Option<Exit>> {
+        let port = self.cfg.bus.port.display().to_string();
+        if !self.cycle.master.get_mut().is_open() {
+            let others = crate::link::foreign_openers(&self.cfg.bus.port);
+            if !others.is_empty() {
+                let list = others.iter().map(ToString::to_string).collect::<Vec<_>>().join(", ");
+                let refuse = self.cfg.bus.foreign_open == ForeignOpen::Refuse;
+                tracing::warn!(
+                    "{port} is also open in {list}: it can read or write bytes meant for the servos{}",
+                    if refuse { "; not using the port until it is closed (bus.foreign_open = \"refuse\")" } else { "" }
+                );
+                let pid = others[0].pid as f64;
+                self.event(
+                    EventKind::ForeignOpener,
+                    ipc::ALL_JOINTS,
+                    0,
+                    pid,
+                    format_args!("{port} is also open in {list}"),
+                );
+                if refuse {
+                    return Err(None);
+                }
+            }
+            match (self.open_port)() {
+                Ok(t) => *self.cycle.master.get_mut() = LinkPort::open(t),
+                Err(e) => {
+                    tracing::debug!("{port}: {e}");
+                    return Err(None);
+                }
+            }
         }
-        r
+        self.ports.health.busy.store(true, Ordering::Relaxed);
+        let r = self.identify_all().await;
+        self.ports.health.busy.store(false, Ordering::Relaxed);
+        let found = match r {
+            Ok(f) => f,
+            Err(e) => {
+                if e.as_ref().is_none_or(|x| x.code != crate::exit::WRONG_DEVICE) {
+                    // An I/O error means the descriptor is dead: close it so the device node
+                    // can go and come back under the same name.
+                    if self.last_error_was_io() {
+                        self.cycle.master.get_mut().close();
+                    }
+                }
+                return Err(e);
+            }
+        };
+        self.outage = None;
+        self.ports.health.link.store(LinkState::Up as u8, Ordering::Relaxed);
+        let _ = self.safe_all().await;
+        Ok(found)
+    }
+
+    fn last_error_was_io(&self) -> bool {
+        matches!(self.cycle.last_error, Some((ErrorKind::Io, _, _)))
+    }
+
+    async fn identify_all(&mut self) -> Result<String, Option<Exit>> {
+        let mut found = Vec::new();
+        for k in 0..self.cfg.joints.len() {
+            let (id, model) = (self.cfg.joints[k].id, self.cfg.joints[k].model);
+            let name = self.names[k];
+            let mut r = sequence::identify(&mut self.cycle.master, id, Some(model)).await;
+            for _ in 1..ATTEMPTS {
+                match &r {
+                    Err(e) if matches!(e.kind(), ErrorKind::Timeout | ErrorKind::Corrupt) => {
+                        r = sequence::identify(&mut self.cycle.master, id, Some(model)).await;
+                    }
+                    _ => break,
+                }
+            }
+            let idn = match r {
+                Ok(idn) => idn,
+                Err(e @ dynamixel::Error::InvalidRequest(_)) => {
+                    return Err(Some(Exit {
+                        code: crate::exit::WRONG_DEVICE,
+                        message: Some(format!("joint `{name}` (ID {id}): {e}")),
+                    }))
+                }
+                Err(e) => {
+                    if let dynamixel::Error::Io(_) | dynamixel::Error::Closed = e {
+                        self.cycle.last_error = Some((ErrorKind::Io, None, id));
+                    }
+                    tracing::debug!("joint `{name}` (ID {id}): {e}");
+                    return Err(None);
+                }
+            };
+            if self.cfg.bus.bus_watchdog > 0 && idn.firmware_version < MIN_FIRMWARE_WITH_WATCHDOG {
+                return Err(Some(Exit {
+                    code: crate::exit::WRONG_DEVICE,
+                    message: Some(format!(
+                        "joint `{name}` (ID {id}): firmware {} has no Bus Watchdog (needs >= {MIN_FIRMWARE_WITH_WATCHDOG}); update it, or set bus.bus_watchdog = 0 knowingly",
+                        idn.firmware_version
+                    )),
+                }));
+            }
+            if let Some(before) = self.identities[k] {
+                if before.model != idn.model || before.firmware_version != idn.firmware_version {
+                    return Err(Some(Exit {
+                        code: crate::exit::WRONG_DEVICE,
+                        message: Some(format!(
+                            "joint `{name}` (ID {id}) came back as a {} fw {}, it was a {} fw {}: a different servo; restart npidd to accept it",
+                            idn.model, idn.firmware_version, before.model, before.firmware_version
+                        )),
+                    }));
+                }
+            }
+            self.identities[k] = Some(idn);
+            if idn.alert {
+                tracing::warn!(joint = %name, "hardware error latched (status {:#04x}): runs are blocked until a clear (which reboots the servo)", idn.hardware_error_status);
+                if self.trip.is_none() {
+                    self.latch_trip(
+                        k as u8,
+                        TripReason::DeviceAlert,
+                        idn.hardware_error_status as f64,
+                    );
+                }
+            }
+            found.push(format!("{name} = ID {id} {} fw {}", idn.model, idn.firmware_version));
+        }
+        Ok(found.join(", "))
+    }
+
+    /// Records a trip (state, atomics for the trip file, event) without bus traffic.
+    fn latch_trip(&mut self, joint: u8, reason: TripReason, value: f64) {
+        self.trip = Some(ActiveTrip { joint, reason, value });
+        let h = &self.ports.health;
+        h.trip_reason.store(reason as u8, Ordering::Relaxed);
+        h.trip_joint.store(joint, Ordering::Relaxed);
+        h.trip_value_bits.store(value.to_bits(), Ordering::Relaxed);
+        h.trip_run_id.store(self.run_id, Ordering::Relaxed);
+        h.trip_seq.fetch_add(1, Ordering::Release);
+        self.set_state(RunState::Tripped);
+        let name = self.names.get(joint as usize).copied().unwrap_or("all");
+        self.event(
+            EventKind::GuardTrip,
+            joint,
+            reason as u8,
+            value,
+            format_args!("{reason} on joint {name}: value {value:.6}"),
+        );
+    }
+
+    /// The bus went away: every joint's safe state becomes unknown, the port is closed on an I/O
+    /// error, and reconnecting starts after one period.
+    fn begin_outage(&mut self, failed_cycles: u32) {
+        if self.outage.is_some() {
+            return;
+        }
+        let io = self.last_error_was_io();
+        if io {
+            self.cycle.master.get_mut().close();
+        }
+        for j in &mut self.cycle.joints {
+            j.safe = SafeStatus::Unverified;
+            j.running = false;
+        }
+        self.outage = Some(Outage {
+            since: MonoTime::now(),
+            next_try_k: self.run_k + 1,
+            backoff: 1,
+            attempts: 0,
+        });
+        self.ports.health.link.store(LinkState::Down as u8, Ordering::Relaxed);
+        let port = self.cfg.bus.port.display().to_string();
+        let (kind, number, id) = self.cycle.last_error.unwrap_or((ErrorKind::Io, None, 0xFF));
+        self.event(
+            EventKind::BusLost,
+            ipc::ALL_JOINTS,
+            0,
+            failed_cycles as f64,
+            format_args!(
+                "bus {port} lost after {failed_cycles} failed cycles ({kind:?} {number:?}, ID {id}){}; reconnecting",
+                if io { ", port closed" } else { "" }
+            ),
+        );
+    }
+
+    /// One reconnect attempt when due; backoff doubles from one period to about 2 s.
+    async fn try_reconnect(&mut self) {
+        let Some(o) = self.outage else { return };
+        if self.run_k < o.next_try_k {
+            return;
+        }
+        let r = self.connect().await;
+        self.rebase();
+        match r {
+            Ok(found) => {
+                let down_s = MonoTime::now().saturating_sub(o.since) as f64 * 1e-9;
+                self.event(
+                    EventKind::BusRecovered,
+                    ipc::ALL_JOINTS,
+                    0,
+                    down_s,
+                    format_args!(
+                        "bus back after {down_s:.1} s ({} attempts): {found}",
+                        o.attempts + 1
+                    ),
+                );
+            }
+            Err(Some(exit)) => self.fatal = Some(exit),
+            Err(None) => {
+                let cap = (2.0 * self.cfg.rate_hz).ceil().max(1.0) as u64;
+                let backoff = (o.backoff * 2).min(cap);
+                self.outage = Some(Outage {
+                    next_try_k: self.run_k + backoff,
+                    backoff,
+                    attempts: o.attempts + 1,
+                    ..o
+                });
+            }
+        }
+    }
+
+    /// The idle watch's checks: a joint verified safe whose registers changed was written by
+    /// someone else; a torque-off joint that moves is reported. Both at most once a second.
+    async fn check_idle(&mut self, k: usize) {
+        let j = &self.cycle.joints[k];
+        let SafeStatus::Verified { since_k } = j.safe else { return };
+        if self.run_k < self.quiet_until_k[k] {
+            return;
+        }
+        let state = self.cfg.joints[k].safe();
+        let d = j.device;
+        // Operating Mode is not in the block; the registers that move a joint are.
+        let foreign = state.check(&d, None).is_err()
+            || (state == SafeState::Hold && d.goal_position != self.held_position[k]);
+        let name = self.names[k];
+        let id = j.id;
+        let second = self.cfg.rate_hz.ceil() as u64;
+        if foreign {
+            self.quiet_until_k[k] = self.run_k + second;
+            self.event(
+                EventKind::ForeignWrite,
+                k as u8,
+                0,
+                d.torque_enable as f64,
+                format_args!(
+                    "joint {name} (ID {id}) changed while not driven: Torque Enable {}, Goal Current {}, Bus Watchdog {:#04x}; making it safe again",
+                    d.torque_enable, d.goal_current, d.bus_watchdog
+                ),
+            );
+            let _ = self.safe_joint(k, ATTEMPTS).await;
+            self.rebase();
+            return;
+        }
+        // Coasting right after a stop is not news: watch for motion a second after the check.
+        let moving = d.present.velocity.abs() > MOTION_LSB;
+        if state != SafeState::Hold && moving && self.run_k >= since_k + second {
+            self.quiet_until_k[k] = self.run_k + second;
+            let v = dynamixel::units::velocity_rad_s(d.present.velocity);
+            self.event(
+                EventKind::UnexpectedMotion,
+                k as u8,
+                0,
+                v,
+                format_args!(
+                    "joint {name} (ID {id}) moves at {v:.3} rad/s while in its safe state (torque off): moved by hand, by gravity or by another master"
+                ),
+            );
+        }
     }
 
     /// Arms every joint: first every pre-centring (each with its own watchdog armed while it
@@ -269,6 +630,13 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
     /// sequence (every step is idempotent), up to [`ATTEMPTS`] times; a joint that does not
     /// settle is not retried.
     async fn arm(&mut self) -> Result<(), String> {
+        self.ports.health.busy.store(true, Ordering::Relaxed);
+        let r = self.arm_attempts().await;
+        self.ports.health.busy.store(false, Ordering::Relaxed);
+        r
+    }
+
+    async fn arm_attempts(&mut self) -> Result<(), String> {
         let mut last = Ok(());
         for _ in 0..ATTEMPTS {
             last = self.arm_once().await;
@@ -319,6 +687,11 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             sequence::enter_current_mode(&mut self.cycle.master, id, cm)
                 .await
                 .map_err(|e| (e, format!("joint {}: current mode", self.cfg.joints[k].name)))?;
+            // What the device now reports (torque on, goal 0, watchdog armed) for the state.
+            if let Ok((block, _)) = sequence::read_watch(&mut self.cycle.master, id).await {
+                self.cycle.joints[k].device = block;
+            }
+            self.cycle.joints[k].safe = SafeStatus::NotApplicable;
         }
         Ok(())
     }
@@ -329,8 +702,39 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         self.next_health_k = 0;
     }
 
+    /// Refuses a command that needs the bus while it is down.
+    fn refuse_if_down(&mut self, request_id: u64) -> bool {
+        let Some(o) = self.outage else { return false };
+        let down_s = MonoTime::now().saturating_sub(o.since) as f64 * 1e-9;
+        let port = self.cfg.bus.port.display().to_string();
+        self.reply(
+            request_id,
+            Some((
+                RefusalReason::BusDown,
+                format_args!("the bus {port} is down since {down_s:.1} s; npidd is reconnecting"),
+            )),
+        );
+        true
+    }
+
     /// One command between cycles.
     async fn command(&mut self, c: RtCommand) {
+        match &c {
+            RtCommand::Arm { request_id } | RtCommand::ClearTrip { request_id }
+                if self.refuse_if_down(*request_id) =>
+            {
+                return
+            }
+            RtCommand::Start { request_id, .. } if self.outage.is_some() => {
+                let id = *request_id;
+                self.refuse_if_down(id);
+                if let RtCommand::Start { plan, .. } = c {
+                    let _ = self.ports.garbage_tx.push(plan);
+                }
+                return;
+            }
+            _ => {}
+        }
         match c {
             RtCommand::Status { request_id } => self.reply(request_id, None),
             RtCommand::Arm { request_id } => match self.state {
@@ -515,44 +919,47 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
     }
 
     async fn trip_now(&mut self, joint: u8, reason: TripReason, value: f64) {
+        let mut value = value;
+        if reason == TripReason::DeviceAlert && (joint as usize) < self.cycle.joints.len() {
+            // The status packets only carry the Alert flag: the cause is in register 70.
+            let id = self.cycle.joints[joint as usize].id;
+            if let Ok(r) = self.cycle.master.read_u8(id, addr::HARDWARE_ERROR_STATUS).await {
+                self.cycle.joints[joint as usize].health.hardware_error_status = r.data;
+                value = r.data as f64;
+            }
+        }
         let _ = self.safe_all().await;
-        self.trip = Some(ActiveTrip { joint, reason, value });
-        let h = &self.ports.health;
-        h.trip_reason.store(reason as u8, Ordering::Relaxed);
-        h.trip_joint.store(joint, Ordering::Relaxed);
-        h.trip_value_bits.store(value.to_bits(), Ordering::Relaxed);
-        h.trip_run_id.store(self.run_id, Ordering::Relaxed);
-        h.trip_seq.fetch_add(1, Ordering::Release);
-        self.set_state(RunState::Tripped);
-        let name = self.names.get(joint as usize).copied().unwrap_or("all");
-        self.event(
-            EventKind::GuardTrip,
-            joint,
-            reason as u8,
-            value,
-            format_args!("{reason} on joint {name}: value {value:.6}"),
-        );
+        self.latch_trip(joint, reason, value);
     }
 
-    /// The loop. Returns the process exit code.
-    pub async fn run(&mut self, run_on_start: Option<Box<RunPlan>>) -> u8 {
+    /// The loop: until a stop is requested (signal) or a fatal condition. Returns the exit
+    /// code and, for a bad ending, what to print.
+    pub async fn run(&mut self, run_on_start: Option<Box<RunPlan>>) -> Exit {
         if let Some(plan) = run_on_start {
             self.start(0, plan).await;
         }
         self.rebase();
         let n = self.cycle.joints.len();
         loop {
-            if self.ports.health.stop.load(Ordering::Relaxed) {
+            if self.ports.health.stop.load(Ordering::Relaxed) || self.fatal.is_some() {
                 break;
             }
             let tick = self.period.wait_next();
+            self.run_k = tick.k;
+            if self.outage.is_some() {
+                self.outage_cycle(&tick).await;
+                continue;
+            }
             let running = self.state == RunState::Running;
             let armed = self.state == RunState::Armed;
-            self.run_k = tick.k;
             if running && self.run_k0.is_none() {
                 self.run_k0 = Some(tick.k);
             }
-            let report = self.cycle.read().await;
+            // Not driving: read what the device reports of torque and goals (the idle watch),
+            // at about 50 Hz; otherwise the present block only.
+            let watching = !running && !armed && tick.k % self.watch_every == 0;
+            let report =
+                if watching { self.cycle.read_watch().await } else { self.cycle.read().await };
             let t = self.t_run();
             if running && report.bus_ok {
                 self.cycle.step(t);
@@ -575,7 +982,12 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             } else {
                 true
             };
-            let consecutive = self.cycle.end_cycle(report.bus_ok && write_ok);
+            // A goal write refused because the watchdog expired is a Watchdog fault of that
+            // joint (set by the write), not a bus error.
+            let refused_by_watchdog =
+                !write_ok && self.cycle.joints.iter().any(|j| j.fault == Some(Fault::Watchdog));
+            let consecutive =
+                self.cycle.end_cycle(report.bus_ok && (write_ok || refused_by_watchdog));
             // The low-rate health slot, about once a second, after this cycle's write (a wake
             // that skips periods does not skip the slot).
             if tick.k >= self.next_health_k && report.bus_ok {
@@ -614,6 +1026,11 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                     self.end_run(EventKind::RunEnded).await;
                 }
             }
+            if watching && report.bus_ok && self.state != RunState::Running {
+                for k in 0..n {
+                    self.check_idle(k).await;
+                }
+            }
             if tick.skipped > 0 && tick.consecutive_overruns == 1 {
                 self.event(
                     EventKind::OverrunBurst,
@@ -625,7 +1042,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             }
             if consecutive == 1 {
                 let (kind, number, id) =
-                    self.cycle.last_error.unwrap_or((dynamixel::ErrorKind::Io, None, 0xFF));
+                    self.cycle.last_error.unwrap_or((ErrorKind::Io, None, 0xFF));
                 self.event(
                     EventKind::BusFault,
                     ipc::ALL_JOINTS,
@@ -634,17 +1051,23 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                     format_args!("bus transaction failed: {kind:?} {number:?} (ID {id})"),
                 );
             }
-            if consecutive >= self.bus_lost_cycles {
-                self.event(
-                    EventKind::BusFault,
-                    ipc::ALL_JOINTS,
-                    0,
-                    consecutive as f64,
-                    format_args!("bus lost: {consecutive} failed cycles"),
-                );
-                let _ = self.safe_all().await;
-                self.ports.health.done.store(true, Ordering::Relaxed);
-                return crate::exit::BUS_LOST;
+            // Unverified safe states are retried about 4 times a second while the bus answers.
+            if self.state != RunState::Running
+                && self.state != RunState::Armed
+                && tick.k >= self.next_safe_retry_k
+                && self.cycle.joints.iter().any(|j| j.safe == SafeStatus::Unverified)
+            {
+                self.next_safe_retry_k = tick.k + (self.cfg.rate_hz / 4.0).ceil().max(1.0) as u64;
+                for k in 0..n {
+                    if self.cycle.joints[k].safe == SafeStatus::Unverified {
+                        let _ = self.safe_joint(k, 1).await;
+                    }
+                }
+                self.rebase();
+            }
+            if consecutive >= self.bus_lost_cycles || (consecutive > 0 && self.last_error_was_io())
+            {
+                self.begin_outage(consecutive);
             }
 
             for k in 0..n {
@@ -665,13 +1088,81 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                 self.command(c).await;
             }
         }
+        self.shutdown().await
+    }
+
+    /// A cycle while the bus is down: a reconnect attempt when due, the state published with
+    /// `link = Down` (nothing fresh from the devices), commands answered.
+    async fn outage_cycle(&mut self, tick: &crate::rt::clock::Tick) {
+        if self.state == RunState::Running || self.state == RunState::Armed {
+            // A run cannot go on without its bus: it ends in a trip that needs a clear.
+            let consecutive = self.bus_lost_cycles as f64;
+            self.latch_trip(ipc::ALL_JOINTS, TripReason::BusErrors, consecutive);
+        }
+        self.try_reconnect().await;
+        let cycle_ns = MonoTime::now().saturating_sub(tick.woke);
+        let t = self.t_run();
+        for k in 0..self.cycle.joints.len() {
+            self.publish(k, tick, cycle_ns, 0, t);
+        }
+        self.ports.stats.record(CycleSample::from_tick(tick, cycle_ns, 0));
+        if tick.k >= self.next_stats_k {
+            self.ports.stats.publish();
+            self.next_stats_k = tick.k + (self.cfg.rate_hz.ceil() as u64).max(1);
+        }
+        // Reconnecting is the daemon working as designed: the heartbeat goes on.
+        self.ports.health.cycles.fetch_add(1, Ordering::Relaxed);
+        while let Some(sp) = self.ports.setpoint_rx.pop() {
+            self.setpoint(sp);
+        }
+        if let Ok(c) = self.ports.cmd_rx.pop() {
+            self.command(c).await;
+        }
+    }
+
+    /// The way out: every joint made safe and verified, retried for up to 2 s (reconnecting if
+    /// the bus is down). Exit 0 when every joint was verified, else 4 naming the joints.
+    async fn shutdown(&mut self) -> Exit {
         self.event(EventKind::DaemonStopping, ipc::ALL_JOINTS, 0, 0.0, format_args!("stopping"));
-        let r = self.safe_all().await;
+        let end = MonoTime::now().as_nanos() + 2_000_000_000;
+        loop {
+            if self.outage.is_some() {
+                if let Err(Some(exit)) = self.connect().await {
+                    self.fatal.get_or_insert(exit);
+                }
+            } else {
+                let _ = self.safe_all().await;
+            }
+            let all =
+                self.cycle.joints.iter().all(|j| matches!(j.safe, SafeStatus::Verified { .. }));
+            if all || MonoTime::now().as_nanos() >= end || self.fatal.is_some() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
         self.set_state(if self.trip.is_some() { RunState::Tripped } else { RunState::Stopped });
         self.ports.health.done.store(true, Ordering::Relaxed);
-        match r {
-            Ok(()) => crate::exit::OK,
-            Err(_) => crate::exit::BUS_LOST,
+        if let Some(f) = self.fatal.take() {
+            return f;
+        }
+        let unsafe_joints: Vec<String> = self
+            .cycle
+            .joints
+            .iter()
+            .enumerate()
+            .filter(|(_, j)| !matches!(j.safe, SafeStatus::Verified { .. }))
+            .map(|(k, j)| format!("`{}` (ID {})", self.cfg.joints[k].name, j.id))
+            .collect();
+        if unsafe_joints.is_empty() {
+            Exit { code: crate::exit::OK, message: None }
+        } else {
+            Exit {
+                code: crate::exit::UNSAFE_EXIT,
+                message: Some(format!(
+                    "stopped without a verified safe state on joint {} (the bus did not answer): the servo's Bus Watchdog is the remaining protection",
+                    unsafe_joints.join(", ")
+                )),
+            }
         }
     }
 
@@ -796,6 +1287,15 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             s.saturated = x.law.saturated as u8;
         }
         s.goal_current_register = j.goal_register;
+        s.device_goal_current = j.device.goal_current;
+        s.device_torque_enable = j.device.torque_enable;
+        s.device_bus_watchdog = j.device.bus_watchdog;
+        s.link = if self.outage.is_some() { LinkState::Down } else { LinkState::Up } as u8;
+        s.safe = match j.safe {
+            SafeStatus::NotApplicable => SafeCheck::NotApplicable,
+            SafeStatus::Verified { .. } => SafeCheck::Verified,
+            SafeStatus::Unverified => SafeCheck::Unverified,
+        } as u8;
         s.run_state = self.state as u8;
         s.trip_reason = self.trip.map_or(TripReason::None, |t| t.reason) as u8;
         s.wake_lateness_ns = tick.lateness_ns as i64;
