@@ -117,6 +117,19 @@ impl DxlSim {
         line.trim().to_string()
     }
 
+    /// `len` bytes of device `id`'s control table at `addr`, read without the bus.
+    pub fn reg(&self, id: u8, addr: u16, len: u16) -> Vec<u8> {
+        let r = self.ctl(&format!("get {id} {addr} {len}"));
+        let h = r.strip_prefix("ok ").unwrap_or_else(|| panic!("{r}"));
+        (0..h.len()).step_by(2).map(|i| u8::from_str_radix(&h[i..i + 2], 16).unwrap()).collect()
+    }
+
+    /// Torque Enable, Goal Current and Bus Watchdog of device `id` (the safe state is 0, 0, 0).
+    pub fn safe_registers(&self, id: u8) -> (u8, i16, u8) {
+        let (t, g) = self.torque_and_goal(id);
+        (t, g, self.reg(id, 98, 1)[0])
+    }
+
     /// Torque Enable and Goal Current of device `id`, read without the bus.
     pub fn torque_and_goal(&self, id: u8) -> (u8, i16) {
         let t = self.ctl(&format!("get {id} 64 1"));
@@ -153,6 +166,9 @@ max_consecutive_errors = 25
 rt_priority = 80
 max_consecutive_overruns = 50
 
+[ipc]
+lock_dir = "{lock_dir}"
+
 [state]
 trip_file = "{trip}"
 
@@ -165,6 +181,7 @@ controller = "{controller}"
 "#,
         link = link.display(),
         trip = scratch.path("trip.json").display(),
+        lock_dir = scratch.path("locks").display(),
         controller = repo(controller).display(),
     );
     let p = scratch.path("npidd.toml");

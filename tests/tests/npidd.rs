@@ -207,13 +207,19 @@ fn a_bad_config_exits_2_naming_the_key() {
 }
 
 #[test]
-fn a_missing_device_exits_3() {
+fn a_silent_device_at_start_is_waited_for_not_an_exit() {
     let scratch = Scratch::new("nodev");
     let sim = DxlSim::start(&scratch, &["--fault", "6 silent on"]);
     let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
-    let mut daemon = start_npidd(&cfg, &prefix("nodev"), false);
-    let status = daemon.wait_timeout(20 * S).expect("npidd kept running without its device");
-    assert_eq!(status.code(), Some(3));
+    let p = prefix("nodev");
+    let mut daemon = start_npidd(&cfg, &p, false);
+    let ipc = Ipc::connect(&p, 20 * S);
+    assert!(daemon.wait_timeout(3 * S).is_none(), "npidd exited without its device");
+    let r = ipc.request(ControlRequest::new(ControlKind::Arm, 1));
+    assert_eq!((r.ok, r.refusal), (0, RefusalReason::BusDown as u8), "{}", r.detail());
+    assert_eq!(sim.ctl("clear 6"), "ok");
+    assert!(eventually(20 * S, || ipc.request(ControlRequest::new(ControlKind::Arm, 2)).ok == 1));
+    assert_eq!(sim.torque_and_goal(6).0, 1);
 }
 
 #[test]
@@ -262,6 +268,7 @@ fn external_setpoints_are_followed_inside_the_envelope_and_refused_outside() {
         .unwrap();
     let e = ipc.wait_event(&events, EventKind::SetpointRefused, 5 * S).expect("no refusal event");
     assert!(e.detail().contains("beyond the guard"), "{}", e.detail());
+    assert_eq!(e.reason_name(), Some("OutOfEnvelope"));
     publisher
         .send_copy(ipc::Setpoint { seq: 101, q_ref_rad: f64::NAN, qd_ref_rad_s: 0.0 })
         .unwrap();
@@ -269,6 +276,7 @@ fn external_setpoints_are_followed_inside_the_envelope_and_refused_outside() {
         .wait_event(&events, EventKind::SetpointRefused, 5 * S)
         .expect("no refusal event for NaN");
     assert!(e.detail().contains("not finite"), "{}", e.detail());
+    assert_eq!(e.reason_name(), Some("NotFinite"));
     let now = ipc.states(&sub, 5, 2 * S);
     assert!(
         (now.last().unwrap().q_ref_rad - target).abs() < 1e-9,

@@ -213,7 +213,7 @@ pub enum SafeState {
 
 impl SafeState {
     /// Checks a read-back against this safe state; the text names the first register that is
-    /// not as intended.
+    /// not as intended. `operating_mode` is checked when given.
     pub fn check(
         self,
         w: &WatchBlock,
@@ -234,7 +234,8 @@ impl SafeState {
             SafeState::RestoreMode(m) => Some(m),
             SafeState::Hold => Some(operating_mode::POSITION),
         };
-        if let Some(want) = want_mode {
+        // The mode is checked when it was read (the idle watch's block does not hold it).
+        if let (Some(want), Some(_)) = (want_mode, operating_mode) {
             if operating_mode != Some(want) {
                 return Err(format!("Operating Mode reads {operating_mode:?} (want {want})"));
             }

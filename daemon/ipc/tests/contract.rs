@@ -107,9 +107,9 @@ fn fixed_text_truncates_on_char_boundary() {
     let mut buf = [0u8; DETAIL_LEN];
     write_text(&mut buf, "k_delta=NaN is not finite");
     assert_eq!(read_text(&buf), "k_delta=NaN is not finite");
-    let long = "é".repeat(60); // 120 bytes
+    let long = "é".repeat(DETAIL_LEN); // twice the buffer
     write_text(&mut buf, &long);
-    assert_eq!(read_text(&buf), "é".repeat(48));
+    assert_eq!(read_text(&buf), "é".repeat(DETAIL_LEN / 2));
     use std::fmt::Write;
     let mut w = TextWriter::new(&mut buf);
     write!(w, "q={:.2} limit={}", 1.23456, 3).unwrap();

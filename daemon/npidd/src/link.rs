@@ -153,6 +153,13 @@ mod tests {
     fn finds_a_foreign_opener_of_a_pty_but_not_its_server() {
         // This process serves a PTY (holds the master); a child opens the slave.
         let pty = nix::pty::openpty(None, None).unwrap();
+        // openpty's descriptors are inheritable: the child must not inherit the master (it
+        // would then serve the PTY itself and rightly not count).
+        nix::fcntl::fcntl(
+            &pty.master,
+            nix::fcntl::FcntlArg::F_SETFD(nix::fcntl::FdFlag::FD_CLOEXEC),
+        )
+        .unwrap();
         let slave = nix::unistd::ttyname(&pty.slave).unwrap();
         drop(pty.slave);
         let mut child = std::process::Command::new("sleep")

@@ -1186,37 +1186,42 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
     fn setpoint(&mut self, sp: SetpointMsg) {
         let k = sp.joint as usize;
         let (q, qd) = (sp.setpoint.q_ref_rad, sp.setpoint.qd_ref_rad_s);
-        let refuse = |r: &mut Self, why: std::fmt::Arguments<'_>| {
-            r.event(
-                EventKind::SetpointRefused,
-                sp.joint,
-                RefusalReason::OutOfEnvelope as u8,
-                q,
-                why,
-            )
+        // The event's reason is a RefusalReason (Event's contract for SetpointRefused).
+        let refuse = |r: &mut Self, reason: RefusalReason, why: std::fmt::Arguments<'_>| {
+            r.event(EventKind::SetpointRefused, sp.joint, reason as u8, q, why)
         };
         if k >= self.cycle.joints.len() {
-            return refuse(self, format_args!("joint index {k} does not exist"));
+            return refuse(
+                self,
+                RefusalReason::UnknownJoint,
+                format_args!("joint index {k} does not exist"),
+            );
         }
         if self.state != RunState::Running || !self.external {
-            return refuse(self, format_args!("no run with an external reference"));
+            return refuse(
+                self,
+                RefusalReason::NotRunning,
+                format_args!("no run with an external reference"),
+            );
         }
         if !(q.is_finite() && qd.is_finite()) {
-            return refuse(self, format_args!("setpoint is not finite"));
+            return refuse(self, RefusalReason::NotFinite, format_args!("setpoint is not finite"));
         }
         let Some(centre) = self.cycle.joints[k].controller.centre() else {
-            return refuse(self, format_args!("no centre yet"));
+            return refuse(self, RefusalReason::NotArmed, format_args!("no centre yet"));
         };
         let g = &self.cfg.joints[k].controller.guard;
         let Some(guard_deg) = g.q_abs_guard_deg else {
             return refuse(
                 self,
+                RefusalReason::OutOfEnvelope,
                 format_args!("no q_abs_guard_deg configured: external setpoints need an envelope"),
             );
         };
         if (q - centre).abs() > guard_deg.to_radians() {
             return refuse(
                 self,
+                RefusalReason::OutOfEnvelope,
                 format_args!(
                     "setpoint {:.3} deg is {:.3} deg from the centre, beyond the guard",
                     q.to_degrees(),
@@ -1228,6 +1233,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             if qd.abs() > vmax {
                 return refuse(
                     self,
+                    RefusalReason::OutOfEnvelope,
                     format_args!(
                         "setpoint velocity {qd:.3} rad/s beyond the velocity guard {vmax} rad/s"
                     ),

@@ -234,7 +234,8 @@ impl<A: Actuator> Server<A> {
 
 /// One command of the control socket; returns the reply line.
 ///
-/// `get ID ADDR LEN` -> `ok HEX...`; `fault ID KIND [VALUE]` with KIND in drop, corrupt,
+/// `get ID ADDR LEN` -> `ok HEX...`; `write ID ADDR HEX` -> `ok` (as another master's Write
+/// instruction would); `fault ID KIND [VALUE]` with KIND in drop, corrupt,
 /// delay_ms, silent, hwerror -> `ok`; `clear ID` -> `ok`; `state ID` -> `ok key=value ...`.
 pub fn control_command<A: Actuator>(bus: &mut Bus<A>, line: &str) -> String {
     match control_inner(bus, line) {
@@ -263,6 +264,24 @@ fn control_inner<A: Actuator>(bus: &mut Bus<A>, line: &str) -> Result<String, St
             let hex: Vec<String> = bytes.iter().map(|b| format!("{b:02X}")).collect();
             Ok(format!("ok {}", hex.join("")))
         }
+        "write" => {
+            // What another master on the bus would do (a Write instruction with the device's
+            // semantics: ranges, access, EEPROM lock), for tests of foreign writes.
+            let id: u8 = parse("ID", w.next())?;
+            let address: u16 = parse("ADDR", w.next())?;
+            let hex = w.next().ok_or("missing HEX")?;
+            if hex.len() % 2 != 0 || hex.is_empty() {
+                return Err(format!("HEX '{hex}' is not whole bytes"));
+            }
+            let data = (0..hex.len())
+                .step_by(2)
+                .map(|i| u8::from_str_radix(&hex[i..i + 2], 16))
+                .collect::<Result<Vec<u8>, _>>()
+                .map_err(|_| format!("HEX '{hex}' is not hexadecimal"))?;
+            let slot = bus.slot_mut(id).ok_or_else(|| format!("no device with ID {id}"))?;
+            slot.device.write(address, &data).map_err(|e| format!("device refused: {e}"))?;
+            Ok("ok".into())
+        }
         "fault" => {
             let id: u8 = parse("ID", w.next())?;
             let kind = w.next().ok_or("missing KIND")?;
@@ -290,7 +309,7 @@ fn control_inner<A: Actuator>(bus: &mut Bus<A>, line: &str) -> Result<String, St
                 d.time_s()
             ))
         }
-        other => Err(format!("unknown command '{other}' (get, fault, clear, state)")),
+        other => Err(format!("unknown command '{other}' (get, write, fault, clear, state)")),
     }
 }
 
