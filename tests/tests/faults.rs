@@ -333,3 +333,23 @@ fn reserved_control_services_answer_when_the_general_one_is_full() {
     assert_eq!(r.ok, 0);
     assert!(r.detail().contains("allowed") && r.detail().len() > 96, "{}", r.detail());
 }
+
+#[test]
+fn a_client_of_another_user_is_told_why_it_cannot_attach() {
+    // iceoryx2 0.10 has no group permissions: the boundary is "same user", said plainly.
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: needs root to run a client as another user");
+        return;
+    }
+    let _ipc = ipc::node::<ipc::Ipc>("faults-access").unwrap(); // the iceoryx2 root exists now
+    let out = Command::new("setpriv")
+        .args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+        .arg(bin("npidctl"))
+        .args(["--ipc-prefix", &prefix("access"), "status"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{err}");
+    assert!(err.contains("uid 65534") && err.contains("same user"), "{err}");
+}

@@ -441,6 +441,7 @@ fn open_ps<S: Service, P: core::fmt::Debug + ZeroCopySend>(
 /// (`SignalHandlingMode::Disabled`): the daemon installs its own SIGTERM/SIGINT handling, and
 /// iceoryx2's default handler would otherwise swallow them.
 pub fn node<S: Service>(name: &str) -> Result<Node<S>, Error> {
+    check_access(Config::global_config())?;
     let node_name =
         NodeName::new(name).map_err(|e| Error::with(format!("node name {name:?}"), e))?;
     NodeBuilder::new()
@@ -448,6 +449,25 @@ pub fn node<S: Service>(name: &str) -> Result<Node<S>, Error> {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<S>()
         .map_err(|e| Error::with(format!("create node {name:?}"), e))
+}
+
+/// iceoryx2 0.10 creates its files 0600 for the creating user and has no group permissions: a
+/// process of another uid gets an opaque InternalError. The access boundary is therefore "every
+/// process of the contract runs as the same user" (the npidd user on a robot; see
+/// docs/real-hardware.md); this check turns a mismatch into an error that says so.
+pub fn check_access(config: &Config) -> Result<(), Error> {
+    use std::os::unix::fs::MetadataExt;
+    let root = config.global.root_path().to_string();
+    let Ok(meta) = std::fs::metadata(&root) else { return Ok(()) }; // created by the first node
+                                                                    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    if meta.uid() != me && me != 0 {
+        return Err(Error::msg(format!(
+            "iceoryx2's files under {root} belong to uid {}, this process runs as uid {me}: iceoryx2 has no group permissions, so every npid process must run as the same user (the npidd user on a robot: `sudo -u npidd COMMAND`)",
+            meta.uid()
+        )));
+    }
+    Ok(())
 }
 
 /// Outcome of [`cleanup_dead_nodes`].
