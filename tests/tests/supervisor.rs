@@ -74,3 +74,31 @@ fn kill_9_of_npidd_watchdog_stops_the_joint_and_the_supervisor_makes_it_safe() {
         sim.torque_and_goal(6)
     );
 }
+
+#[test]
+fn the_take_over_honours_a_hold_safe_state() {
+    // A gravity-loaded joint configured `safe_state = "hold"`: the supervisor's take-over uses
+    // npidd's own verified sequence, so it holds position instead of dropping the joint.
+    let scratch = Scratch::new("sup-hold");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "safe_state = \"hold\"");
+    let p = prefix("sup-hold");
+    let daemon = start_npidd(&cfg, &p, true);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let sub = ipc.client.state_subscriber("wrist").unwrap();
+    assert!(
+        eventually(40 * S, || ipc
+            .states(&sub, 1, S)
+            .iter()
+            .any(|s| s.run_state == RunState::Running as u8)),
+        "never running"
+    );
+    let mut sup = supervisor(&cfg, &p, &["--stale-periods", "48"]);
+    sup.expect("daemon alive", 10 * S);
+    daemon.signal(Signal::SIGKILL);
+    let (taken, _) = sup.expect("takeover port=", 15 * S);
+    assert!(taken.contains("result=ok"), "{taken}");
+    // Position mode (3), torque on, Goal Current 0, watchdog 0: holding, read on the device.
+    assert_eq!(sim.reg(6, 11, 1)[0], 3);
+    assert_eq!(sim.safe_registers(6), (1, 0, 0));
+}

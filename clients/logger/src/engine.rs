@@ -55,6 +55,9 @@ pub struct Engine {
     run_events: BTreeMap<u64, Vec<Json>>,
     /// RunEnded seen: (deadline, reason).
     pending_end: HashMap<u64, (Instant, u8)>,
+    /// Runs whose summary is written (run id -> joint directories): an event that arrives
+    /// after its run was closed from the state stream is added to those summaries.
+    finished: BTreeMap<u64, Vec<PathBuf>>,
     last_timing: Option<Timing>,
     pub notes: Vec<Note>,
 }
@@ -78,6 +81,20 @@ pub fn event_json(e: &Event) -> Json {
     })
 }
 
+/// Adds one event to a written summary.json (atomically: a temporary file, then a rename).
+fn append_event(path: &Path, event: Json) -> Result<(), String> {
+    let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
+    let mut j: Json = serde_json::from_str(&text).map_err(|e| e.to_string())?;
+    match j.get_mut("events").and_then(Json::as_array_mut) {
+        Some(list) => list.push(event),
+        None => return Err("summary.json has no events list".into()),
+    }
+    let tmp = path.with_extension("json.tmp");
+    let out = serde_json::to_string_pretty(&j).map_err(|e| e.to_string())? + "\n";
+    std::fs::write(&tmp, out).map_err(|e| e.to_string())?;
+    std::fs::rename(&tmp, path).map_err(|e| e.to_string())
+}
+
 impl Engine {
     pub fn new(opts: Options, joints: &[String]) -> Self {
         Engine {
@@ -89,6 +106,7 @@ impl Engine {
             run_dirs: HashMap::new(),
             run_events: BTreeMap::new(),
             pending_end: HashMap::new(),
+            finished: BTreeMap::new(),
             last_timing: None,
             notes: Vec::new(),
         }
@@ -155,6 +173,16 @@ impl Engine {
     }
 
     pub fn on_event(&mut self, e: &Event) {
+        // Events travel on their own service and can arrive after the state stream already
+        // closed their run (seen under load: a run's RunStarted and RunEnded delivered together
+        // seconds late); they are added to the written summaries rather than dropped.
+        if let Some(dirs) = self.finished.get(&e.run_id) {
+            for d in dirs.clone() {
+                if let Err(err) = append_event(&d.join("summary.json"), event_json(e)) {
+                    self.notes.push(Note::Error(format!("{}: {err}", d.display())));
+                }
+            }
+        }
         if e.run_id != 0 {
             let list = self.run_events.entry(e.run_id).or_default();
             if list.len() < MAX_EVENTS_PER_RUN {
@@ -226,15 +254,21 @@ impl Engine {
         account.close(cause.upper_bound());
         let lost = account.lost();
         match rec.finish(cause, ctx, events, self.last_timing, &self.opts.prefix) {
-            Ok(_) => self.notes.push(Note::Finished {
-                joint: name,
-                run_id,
-                dir,
-                samples,
-                lost,
-                complete: start_observed && cause.observed() && lost.is_some(),
-                cause: cause.name(),
-            }),
+            Ok(_) => {
+                self.finished.entry(run_id).or_default().push(dir.clone());
+                while self.finished.len() > 256 {
+                    self.finished.pop_first();
+                }
+                self.notes.push(Note::Finished {
+                    joint: name,
+                    run_id,
+                    dir,
+                    samples,
+                    lost,
+                    complete: start_observed && cause.observed() && lost.is_some(),
+                    cause: cause.name(),
+                })
+            }
             Err(e) => self.notes.push(Note::Error(e)),
         }
     }

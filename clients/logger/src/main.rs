@@ -233,7 +233,13 @@ fn main() {
         report(&mut engine);
         std::thread::sleep(Duration::from_millis(5));
     }
-    // Take what is still queued, then close the open runs.
+    // Take what is still queued (events too: they may trail the states), then close the open
+    // runs.
+    if let Some(ev) = &events {
+        while let Ok(Some(e)) = ev.receive() {
+            engine.on_event(e.payload());
+        }
+    }
     for (k, sub) in states.iter().enumerate() {
         if let Some(sub) = sub {
             while let Ok(Some(s)) = sub.receive() {

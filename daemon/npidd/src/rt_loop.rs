@@ -138,6 +138,8 @@ struct Outage {
     /// Current backoff, in periods (doubles up to about 2 s).
     backoff: u64,
     attempts: u32,
+    /// Failed cycles when the outage began.
+    failed_cycles: u32,
 }
 
 pub struct Runner<T> {
@@ -158,6 +160,8 @@ pub struct Runner<T> {
     held_position: Vec<i32>,
     /// Idle watch every this many periods (about 50 Hz; every cycle at low rates).
     watch_every: u64,
+    /// Other processes that had the bus device open at the last (re)open attempt.
+    foreign_pids: Vec<u32>,
     /// A fatal condition found by the loop (a wrong device after an outage).
     fatal: Option<Exit>,
     pub ports: RtPorts,
@@ -213,13 +217,20 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         let watch_every = (cfg.rate_hz / 50.0).ceil().max(1.0) as u64;
         Runner {
             open_port,
-            outage: Some(Outage { since: MonoTime::now(), next_try_k: 0, backoff: 1, attempts: 0 }),
+            outage: Some(Outage {
+                since: MonoTime::now(),
+                next_try_k: 0,
+                backoff: 1,
+                attempts: 0,
+                failed_cycles: 0,
+            }),
             identities: vec![None; n],
             next_safe_retry_k: 0,
             quiet_until_k: vec![0; n],
             unverified_reported: vec![false; n],
             held_position: vec![0; n],
             watch_every,
+            foreign_pids: Vec::new(),
             fatal: None,
             state: if trip.is_some() { RunState::Tripped } else { RunState::Idle },
             trip,
@@ -365,7 +376,10 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
         let port = self.cfg.bus.port.display().to_string();
         if !self.cycle.master.get_mut().is_open() {
             let others = crate::link::foreign_openers(&self.cfg.bus.port);
-            if !others.is_empty() {
+            let pids: Vec<u32> = others.iter().map(|o| o.pid).collect();
+            let news = pids != self.foreign_pids;
+            self.foreign_pids = pids;
+            if !others.is_empty() && news {
                 let list = others.iter().map(ToString::to_string).collect::<Vec<_>>().join(", ");
                 let refuse = self.cfg.bus.foreign_open == ForeignOpen::Refuse;
                 tracing::warn!(
@@ -380,9 +394,9 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                     pid,
                     format_args!("{port} is also open in {list}"),
                 );
-                if refuse {
-                    return Err(None);
-                }
+            }
+            if !others.is_empty() && self.cfg.bus.foreign_open == ForeignOpen::Refuse {
+                return Err(None);
             }
             match (self.open_port)() {
                 Ok(t) => *self.cycle.master.get_mut() = LinkPort::open(t),
@@ -441,9 +455,8 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
                     }))
                 }
                 Err(e) => {
-                    if let dynamixel::Error::Io(_) | dynamixel::Error::Closed = e {
-                        self.cycle.last_error = Some((ErrorKind::Io, None, id));
-                    }
+                    // What decides whether the port is closed before the next attempt.
+                    self.cycle.last_error = Some((e.kind(), e.device_error(), id));
                     tracing::debug!("joint `{name}` (ID {id}): {e}");
                     return Err(None);
                 }
@@ -523,6 +536,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             next_try_k: self.run_k + 1,
             backoff: 1,
             attempts: 0,
+            failed_cycles,
         });
         self.ports.health.link.store(LinkState::Down as u8, Ordering::Relaxed);
         let port = self.cfg.bus.port.display().to_string();
@@ -1096,7 +1110,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
     async fn outage_cycle(&mut self, tick: &crate::rt::clock::Tick) {
         if self.state == RunState::Running || self.state == RunState::Armed {
             // A run cannot go on without its bus: it ends in a trip that needs a clear.
-            let consecutive = self.bus_lost_cycles as f64;
+            let consecutive = self.outage.map_or(0, |o| o.failed_cycles) as f64;
             self.latch_trip(ipc::ALL_JOINTS, TripReason::BusErrors, consecutive);
         }
         self.try_reconnect().await;
