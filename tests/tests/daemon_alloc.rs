@@ -45,7 +45,18 @@ static A: Counting = Counting;
 
 #[test]
 fn steady_state_cycles_do_not_allocate() {
-    let scratch = Scratch::new("alloc");
+    steady_state(true);
+}
+
+/// Idle, stopped or tripped, the cycle reads the watch block and checks it for foreign writes
+/// and motion every cycle: that path allocates nothing either.
+#[test]
+fn the_idle_watch_does_not_allocate() {
+    steady_state(false);
+}
+
+fn steady_state(run: bool) {
+    let scratch = Scratch::new(if run { "alloc" } else { "alloc-idle" });
     let sim = DxlSim::start(&scratch, &[]);
     let text = format!(
         "[bus]\nport = \"{}\"\nbaud = 1000000\nreply_margin_ms = 50.0\n[loop]\nrate_hz = 100.0\nmax_consecutive_overruns = 1000\n[[joint]]\nname = \"wrist\"\nid = 6\nmodel = \"XM430-W350\"\ncontroller = \"{}\"\nprecentre = false\n",
@@ -89,7 +100,7 @@ fn steady_state_cycles_do_not_allocate() {
             let mut runner = Runner::new(cfg, opener, ports, None);
             runner.connect().await.unwrap();
             COUNT_HERE.with(|c| c.set(true));
-            runner.run(Some(Box::new(plan))).await
+            runner.run(run.then(|| Box::new(plan))).await
         })
     });
     // Consume like the IPC thread would, and sample the counter once the run is warm.

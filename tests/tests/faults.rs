@@ -353,3 +353,128 @@ fn a_client_of_another_user_is_told_why_it_cannot_attach() {
     assert_eq!(out.status.code(), Some(3), "{err}");
     assert!(err.contains("uid 65534") && err.contains("same user"), "{err}");
 }
+
+#[test]
+fn a_flood_of_events_cannot_push_a_run_out_of_the_lifecycle_history() {
+    let scratch = Scratch::new("flood");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let p = prefix("flood");
+    let _daemon = start_npidd(&cfg, &p, true);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let sub = ipc.client.state_subscriber("wrist").unwrap();
+    let events = ipc.client.events_subscriber().unwrap();
+    assert!(wait_state(&ipc, &sub, 40 * S, running).is_some(), "no run");
+    // 2 x the events history of refused setpoints (the run has no external reference).
+    let publisher = ipc.client.setpoint_publisher("wrist").unwrap();
+    let n = 2 * ipc::qos::EVENTS_HISTORY;
+    let mut refused = 0;
+    for k in 0..n as u64 {
+        publisher.send_copy(ipc::Setpoint { seq: k, q_ref_rad: 2.4, qd_ref_rad_s: 0.0 }).unwrap();
+        std::thread::sleep(S / 20);
+        while let Ok(Some(e)) = events.receive() {
+            if e.kind() == Ok(EventKind::SetpointRefused) {
+                assert_eq!(e.reason_name(), Some("NotRunning"), "{}", e.detail());
+                refused += 1;
+            }
+        }
+    }
+    assert!(eventually(5 * S, || {
+        while let Ok(Some(e)) = events.receive() {
+            refused += (e.kind() == Ok(EventKind::SetpointRefused)) as usize;
+        }
+        refused == n
+    }));
+    // A late subscriber (npidctl runs) still finds the run's start.
+    let late = ipc.client.lifecycle_subscriber().unwrap();
+    let mut kinds = Vec::new();
+    eventually(5 * S, || {
+        while let Ok(Some(e)) = late.receive() {
+            kinds.push(e.kind().unwrap());
+        }
+        kinds.contains(&EventKind::RunStarted)
+    });
+    assert!(kinds.contains(&EventKind::RunStarted), "{kinds:?}");
+    assert!(!kinds.contains(&EventKind::SetpointRefused));
+}
+
+#[test]
+fn a_noisy_bus_is_survived_or_tripped_and_sigterm_leaves_it_verified_safe() {
+    let scratch = Scratch::new("noisy");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let p = prefix("noisy");
+    let mut daemon = start_npidd(&cfg, &p, true);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let sub = ipc.client.state_subscriber("wrist").unwrap();
+    assert!(wait_state(&ipc, &sub, 40 * S, running).is_some(), "no run");
+    // Corrupted and dropped replies and a slow device, for 3 s of the run.
+    for f in ["fault 6 corrupt 0.05", "fault 6 drop 0.05", "fault 6 delay_ms 5"] {
+        assert_eq!(sim.ctl(f), "ok");
+    }
+    let during = ipc.states(&sub, 72, 4 * S);
+    assert!(!during.is_empty());
+    // No sample ever carries a position that was not the joint's (corruption is never read as data).
+    let q_true = |s: &str| -> f64 {
+        s.split_whitespace().find_map(|kv| kv.strip_prefix("q_rad=")).unwrap().parse().unwrap()
+    };
+    let q_now = q_true(&sim.ctl("state 6"));
+    assert!(during.iter().all(|s| (s.q_rad - q_now).abs() < 0.5), "a wild position was read");
+    assert_eq!(sim.ctl("clear 6"), "ok");
+    daemon.signal(Signal::SIGTERM);
+    let st = daemon.wait_timeout(10 * S).expect("no exit");
+    assert_eq!(st.code(), Some(0));
+    assert!(device_is_safe(&sim), "device left {:?}", sim.safe_registers(6));
+}
+
+#[test]
+fn sigterm_while_the_bus_is_away_exits_4_naming_the_joint() {
+    let scratch = Scratch::new("away");
+    let sim = DxlSim::start(&scratch, &[]);
+    let cfg = daemon_config(&scratch, &sim.link, "config/headline.toml", "");
+    let p = prefix("away");
+    let daemon = start_npidd_piped(&cfg, &p);
+    let ipc = Ipc::connect(&p, 20 * S);
+    let sub = ipc.client.state_subscriber("wrist").unwrap();
+    wait_state(&ipc, &sub, 10 * S, |s| s.safe == SafeCheck::Verified as u8).expect("not verified");
+    assert_eq!(sim.ctl("fault 6 silent on"), "ok");
+    std::thread::sleep(S / 2);
+    let mut daemon = daemon;
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(daemon.id() as i32), Signal::SIGTERM)
+        .unwrap();
+    let out = daemon_output(&mut daemon, 15 * S);
+    assert_eq!(out.0, Some(4), "{}", out.1);
+    assert!(out.1.contains("`wrist` (ID 6)") && out.1.contains("verified"), "{}", out.1);
+}
+
+/// npidd with stderr captured (for tests that check what it says on the way out).
+fn start_npidd_piped(cfg: &std::path::Path, prefix: &str) -> std::process::Child {
+    Command::new(bin("npidd"))
+        .arg("--config")
+        .arg(cfg)
+        .args(["--ipc-prefix", prefix])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Exit code and stderr of a child, waiting at most `within` (then it is killed).
+fn daemon_output(child: &mut std::process::Child, within: Duration) -> (Option<i32>, String) {
+    let end = std::time::Instant::now() + within;
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break Some(s);
+        }
+        if std::time::Instant::now() > end {
+            let _ = child.kill();
+            break child.wait().ok();
+        }
+        std::thread::sleep(S / 50);
+    };
+    let mut err = String::new();
+    if let Some(mut e) = child.stderr.take() {
+        let _ = std::io::Read::read_to_string(&mut e, &mut err);
+    }
+    (status.and_then(|s| s.code()), err)
+}

@@ -247,6 +247,25 @@ mod tests {
     }
 
     #[test]
+    fn nan_is_refused_and_durations_take_0_and_inf() {
+        // NaN on the wire means "as configured": typed by a user it is an error, not a default.
+        for opt in ["--amplitude-deg", "--frequency-hz", "--step-deg", "--soft-start"] {
+            let e = parse(&["start", opt, "nan"]).err().unwrap_or_else(|| panic!("{opt} nan"));
+            assert!(e.to_string().contains("not a finite number"), "{e}");
+        }
+        assert!(parse(&["start", "--amplitude-deg", "inf"]).is_err());
+        for (text, want) in [("0", 0.0), ("inf", f64::INFINITY), ("2.5", 2.5)] {
+            let Command::Start(a) = parse(&["start", "--duration", text]).unwrap().command else {
+                panic!()
+            };
+            assert_eq!(a.reference().duration_s, want);
+        }
+        for bad in ["nan", "-1"] {
+            assert!(parse(&["start", "--duration", bad]).is_err(), "--duration {bad}");
+        }
+    }
+
+    #[test]
     fn negative_numbers_and_every_shape_parse() {
         let Command::Start(a) =
             parse(&["start", "--shape", "step", "--step-deg", "-3.5", "--step-time", "1"])
