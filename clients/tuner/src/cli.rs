@@ -1,0 +1,326 @@
+//! The `npid-tuner` command line.
+
+use std::path::{Path, PathBuf};
+
+use clap::{Parser, Subcommand};
+
+use crate::journal::{state_name, Journal, Trial};
+use crate::pyjson::Value;
+use crate::runner::{self, RunOptions};
+use crate::sampler::State;
+use crate::study::Study;
+use crate::twin::{metric_attrs, Twin};
+
+#[derive(Parser)]
+#[command(name = "npid-tuner", version, about = "TPE tuning campaigns on the twin, stored in Optuna's journal format")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Args)]
+struct StorageArgs {
+    /// Storage URL: journal:PATH (Optuna's JournalFileBackend format).
+    #[arg(long)]
+    storage: String,
+    /// Study name in the storage; default: the study file's `name` (or its stem).
+    #[arg(long)]
+    study_name: Option<String>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run (or continue) a campaign.
+    Run {
+        study: PathBuf,
+        #[command(flatten)]
+        s: StorageArgs,
+        /// twin (virtual time, in-process). The live backend is not implemented yet.
+        #[arg(long, default_value = "twin")]
+        backend: String,
+        /// Parallel workers; default: all cores.
+        #[arg(long)]
+        workers: Option<usize>,
+        /// More finished trials from this invocation (default: the study's budget.trials).
+        #[arg(long)]
+        trials: Option<usize>,
+        /// Cap on the study's total trials (COMPLETE plus RUNNING).
+        #[arg(long)]
+        max_trials: Option<usize>,
+        /// Sampler seed (default: the study's seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// No progress lines.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// The best trial as JSON.
+    Best {
+        study: Option<PathBuf>,
+        #[command(flatten)]
+        s: StorageArgs,
+    },
+    /// Every trial of the study, one line each.
+    Show {
+        study: Option<PathBuf>,
+        #[command(flatten)]
+        s: StorageArgs,
+    },
+    /// The best trial as a controller config (TOML) for `npid sim --config`, npidd and npidctl.
+    Export {
+        study: PathBuf,
+        #[command(flatten)]
+        s: StorageArgs,
+        #[arg(long)]
+        out: PathBuf,
+        /// Export this trial number instead of the best.
+        #[arg(long)]
+        trial: Option<u64>,
+    },
+    /// One twin trial with the given parameters; prints {params, metrics, J, state, reason}.
+    Eval {
+        study: PathBuf,
+        /// JSON object of parameter values by name, e.g. '{"alpha": 8.0, ...}'.
+        #[arg(long)]
+        params: String,
+    },
+    /// Import the companion's Stage-A hardware trials (COMPLETE, source = hardware).
+    Import {
+        study: PathBuf,
+        #[command(flatten)]
+        s: StorageArgs,
+        /// The archive's trials CSV.
+        #[arg(long, default_value = "../shared/data/companion/data/optuna_trials/nussbaum_plus_optuna_20260409_trials.csv")]
+        archive: PathBuf,
+    },
+    /// Optimisation history and J against each parameter, as PNG and SVG.
+    Plot {
+        study: PathBuf,
+        #[command(flatten)]
+        s: StorageArgs,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+pub fn main() -> i32 {
+    let cli = Cli::parse();
+    match dispatch(cli.command) {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("npid-tuner: error: {e}");
+            2
+        }
+    }
+}
+
+fn load_study(p: &Path) -> Result<Study, String> {
+    Study::load(p).map_err(|e| e.to_string())
+}
+
+fn study_name(study: Option<&Study>, s: &StorageArgs) -> Result<String, String> {
+    s.study_name
+        .clone()
+        .or_else(|| study.map(|st| st.name.clone()))
+        .ok_or_else(|| "give a STUDY file or --study-name".to_string())
+}
+
+fn open_existing(s: &StorageArgs, name: &str) -> Result<(Journal, i64), String> {
+    let j = Journal::open(&s.storage).map_err(|e| e.to_string())?;
+    let id = j.study_by_name(name).map(|st| st.id).ok_or_else(|| {
+        let names: Vec<String> = j.studies().map(|st| st.name.clone()).collect();
+        format!("{}: no study named {name:?} (studies: {names:?})", s.storage)
+    })?;
+    Ok((j, id))
+}
+
+fn trial_json(t: &Trial) -> serde_json::Value {
+    let params: serde_json::Map<String, serde_json::Value> =
+        t.params.iter().map(|(k, (v, d))| (k.clone(), d.to_external(*v).to_serde())).collect();
+    let attrs: serde_json::Map<String, serde_json::Value> =
+        t.user_attrs.iter().map(|(k, v)| (k.clone(), v.to_serde())).collect();
+    serde_json::json!({
+        "number": t.number,
+        "state": state_name(t.state),
+        "value": t.value(),
+        "params": params,
+        "user_attrs": attrs,
+        "datetime_start": t.datetime_start,
+        "datetime_complete": t.datetime_complete,
+    })
+}
+
+fn dispatch(c: Command) -> Result<(), String> {
+    match c {
+        Command::Run { study, s, backend, workers, trials, max_trials, seed, quiet } => {
+            if backend != "twin" {
+                return Err(format!("--backend {backend}: only twin is implemented (live is not yet)"));
+            }
+            let st = load_study(&study)?;
+            let name = study_name(Some(&st), &s)?;
+            let workers = workers.unwrap_or_else(|| {
+                std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+            });
+            if workers == 0 {
+                return Err("--workers 0: need at least one".into());
+            }
+            let trials = trials.or(st.trials).ok_or("no --trials and no budget.trials in the study")?;
+            let opt = RunOptions { workers, trials, max_trials, seed: seed.unwrap_or(st.seed), study_name: name.clone(), quiet };
+            let sum = runner::run(&st, &s.storage, &opt)?;
+            let rate = sum.finished as f64 / sum.wall_s.max(1e-9);
+            println!(
+                "study {name} in {}: {} trials finished ({} complete, {} failed) in {:.2} s with {} workers: {:.2} trials/s; {:.3} ms per suggestion",
+                s.storage,
+                sum.finished,
+                sum.complete,
+                sum.failed,
+                sum.wall_s,
+                workers,
+                rate,
+                if sum.finished > 0 { sum.sample_s * 1e3 / sum.finished as f64 } else { 0.0 }
+            );
+            match sum.best {
+                Some((n, v)) => println!("best: trial {n}, J = {v}"),
+                None => println!("best: none (no COMPLETE trial)"),
+            }
+            Ok(())
+        }
+        Command::Best { study, s } => {
+            let st = study.as_deref().map(load_study).transpose()?;
+            let name = study_name(st.as_ref(), &s)?;
+            let (j, id) = open_existing(&s, &name)?;
+            let ts = j.study_trials(id);
+            let (n, _) = runner::best(&ts).ok_or("no COMPLETE trial yet")?;
+            let t = ts.iter().find(|t| t.number == n).expect("best is a trial");
+            println!("{}", serde_json::to_string_pretty(&trial_json(t)).map_err(|e| e.to_string())?);
+            Ok(())
+        }
+        Command::Show { study, s } => {
+            let st = study.as_deref().map(load_study).transpose()?;
+            let name = study_name(st.as_ref(), &s)?;
+            let (j, id) = open_existing(&s, &name)?;
+            let ts = j.study_trials(id);
+            println!("study {name}: {} trials", ts.len());
+            for t in &ts {
+                let src = t.user_attrs.get("source").and_then(Value::as_str).unwrap_or("-");
+                let params: Vec<String> = t
+                    .params
+                    .iter()
+                    .map(|(k, (v, d))| format!("{k}={}", d.to_external(*v).to_json()))
+                    .collect();
+                println!(
+                    "{:>5} {:<8} {:>14} {:<8} {}",
+                    t.number,
+                    state_name(t.state),
+                    t.value().map_or("-".into(), |v| format!("{v:.6}")),
+                    src,
+                    params.join(" ")
+                );
+            }
+            if let Some((n, v)) = runner::best(&ts) {
+                println!("best: trial {n}, J = {v}");
+            }
+            Ok(())
+        }
+        Command::Export { study, s, out, trial } => {
+            let st = load_study(&study)?;
+            let name = study_name(Some(&st), &s)?;
+            let (j, id) = open_existing(&s, &name)?;
+            let ts = j.study_trials(id);
+            let number = match trial {
+                Some(n) => n,
+                None => runner::best(&ts).ok_or("no COMPLETE trial yet")?.0,
+            };
+            let t = ts.iter().find(|t| t.number == number).ok_or(format!("no trial {number}"))?;
+            let internal = st
+                .space
+                .iter()
+                .map(|p| {
+                    t.params
+                        .get(&p.name)
+                        .map(|(v, _)| *v)
+                        .filter(|v| p.dist.contains(*v))
+                        .ok_or(format!("trial {number}: {} missing or outside the study's space", p.name))
+                })
+                .collect::<Result<Vec<f64>, String>>()?;
+            let cfg = st.config_for(&internal)?;
+            let src = t.user_attrs.get("source").and_then(Value::as_str).unwrap_or("unknown");
+            let header = format!(
+                "# Exported by npid-tuner from study {name:?} in {}: trial {number} ({}, source {src}, value {}).\n# Base: {}; tuned: {}.\n\n",
+                s.storage,
+                state_name(t.state),
+                t.value().map_or("none".into(), |v| v.to_string()),
+                st.base_path.display(),
+                st.space.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
+            );
+            std::fs::write(&out, header + &cfg.to_toml_string()).map_err(|e| format!("{}: {e}", out.display()))?;
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+        Command::Eval { study, params } => {
+            let st = load_study(&study)?;
+            // Our parser, not serde_json's: it reads every float exactly (a bound given to the
+            // last digit must compare equal to the study's bound).
+            let v = crate::pyjson::parse(&params).map_err(|e| format!("--params: {e}"))?;
+            let Value::Object(obj) = &v else { return Err("--params: expected a JSON object".into()) };
+            for (k, _) in obj {
+                if !st.space.iter().any(|p| &p.name == k) {
+                    return Err(format!("--params: {k:?} is not a parameter of the study"));
+                }
+            }
+            let internal = st
+                .space
+                .iter()
+                .map(|p| {
+                    let ext = v.get(&p.name).ok_or(format!("--params: {} missing", p.name))?.clone();
+                    p.dist
+                        .to_internal(&ext)
+                        .filter(|x| p.dist.contains(*x))
+                        .ok_or(format!("--params: {} = {} is outside {}", p.name, ext.to_json(), p.dist.to_json()))
+                })
+                .collect::<Result<Vec<f64>, String>>()?;
+            let twin = Twin::new(&st)?;
+            let out = twin.evaluate(&st, &internal);
+            let ps: serde_json::Map<String, serde_json::Value> = st
+                .space
+                .iter()
+                .zip(&internal)
+                .map(|(p, v)| (p.name.clone(), p.dist.to_external(*v).to_serde()))
+                .collect();
+            let metrics = out.metrics.as_ref().map(|m| {
+                serde_json::Value::Object(metric_attrs(m).into_iter().map(|(k, v)| (k, v.to_serde())).collect())
+            });
+            let j = serde_json::json!({
+                "params": ps,
+                "metrics": metrics,
+                "J": out.value,
+                "J_eq21": out.j,
+                "state": state_name(out.state),
+                "reason": out.reason,
+            });
+            println!("{}", serde_json::to_string(&j).map_err(|e| e.to_string())?);
+            Ok(())
+        }
+        Command::Import { study, s, archive } => {
+            let st = load_study(&study)?;
+            let name = study_name(Some(&st), &s)?;
+            let mut j = Journal::open(&s.storage).map_err(|e| e.to_string())?;
+            let id = runner::open_study(&mut j, &st, &name).map_err(|e| e.to_string())?;
+            let (n, skipped) = crate::archive::import(&mut j, &st, id, &archive)?;
+            println!("imported {n} hardware trials into {name} ({skipped} already there)");
+            Ok(())
+        }
+        Command::Plot { study, s, out } => {
+            let st = load_study(&study)?;
+            let name = study_name(Some(&st), &s)?;
+            let (j, id) = open_existing(&s, &name)?;
+            let ts = j.study_trials(id);
+            let files = crate::plot::write_all(&out, &name, &st, &ts)?;
+            for f in files {
+                println!("wrote {}", f.display());
+            }
+            let _ = State::Complete;
+            Ok(())
+        }
+    }
+}

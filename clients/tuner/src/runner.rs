@@ -1,0 +1,249 @@
+//! A campaign: workers (threads) that each create a trial in the journal, sample it from the
+//! study's trials as stored (so other processes' trials count too), write its parameters at
+//! once (other workers' constant liar sees them), run it on the twin and store the result.
+
+use std::io::Write as _;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use crate::journal::{Journal, StorageError, Trial};
+use crate::pyjson::Value;
+use crate::sampler::{trial_rng, Observed, State};
+use crate::study::Study;
+use crate::twin::{metric_attrs, Twin};
+
+/// The study's format version, stored as a study user attribute.
+pub const FORMAT_VERSION: i64 = 1;
+/// System attribute holding "host:pid" of the process that runs a trial (to recover trials a
+/// dead process left RUNNING).
+pub const OWNER_ATTR: &str = "npid_tuner:owner";
+
+pub struct RunOptions {
+    pub workers: usize,
+    /// More finished trials from this invocation (Optuna's n_trials).
+    pub trials: usize,
+    /// Cap on the study's finished trials (Optuna's MaxTrialsCallback).
+    pub max_trials: Option<usize>,
+    pub seed: u64,
+    pub study_name: String,
+    pub quiet: bool,
+}
+
+#[derive(Debug, Default, Clone)]
+pub struct Summary {
+    pub finished: usize,
+    pub complete: usize,
+    pub failed: usize,
+    pub wall_s: f64,
+    pub sample_s: f64,
+    pub best: Option<(u64, f64)>,
+}
+
+/// The sampler's view of stored trials: parameters of our space only.
+pub fn observed(trials: &[&Trial]) -> Vec<Observed> {
+    trials
+        .iter()
+        .map(|t| Observed {
+            number: t.number,
+            state: t.state,
+            value: if t.state == State::Complete { t.value() } else { None },
+            params: t.params.iter().map(|(k, (v, _))| (k.clone(), *v)).collect(),
+        })
+        .collect()
+}
+
+pub fn best(trials: &[&Trial]) -> Option<(u64, f64)> {
+    trials
+        .iter()
+        .filter(|t| t.state == State::Complete)
+        .filter_map(|t| t.value().map(|v| (t.number, v)))
+        .filter(|(_, v)| !v.is_nan())
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+}
+
+fn host_pid() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: the buffer is valid for its length; gethostname NUL-terminates within it.
+    let host = if unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) } == 0 {
+        let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+        String::from_utf8_lossy(&buf[..end]).to_string()
+    } else {
+        "unknown".into()
+    };
+    format!("{host}:{}", std::process::id())
+}
+
+fn pid_alive(pid: i32) -> bool {
+    // SAFETY: kill with signal 0 only checks for existence.
+    unsafe { libc::kill(pid, 0) == 0 || *libc::__errno_location() == libc::EPERM }
+}
+
+/// Opens (or creates) the study in the journal and marks FAIL the trials that a dead tuner
+/// process on this host left RUNNING (resume). Returns the study id.
+pub fn open_study(j: &mut Journal, study: &Study, name: &str) -> Result<i64, StorageError> {
+    let w = j.worker_id(0);
+    let existed = j.study_by_name(name).is_some();
+    let id = j.create_study(name, &w)?;
+    if !existed {
+        j.set_study_user_attr(id, &w, "npid_tuner:format", Value::Int(FORMAT_VERSION))?;
+        j.set_study_user_attr(id, &w, "npid_tuner:study_file", Value::str(study.file.clone()))?;
+    }
+    let me = host_pid();
+    let host = me.split(':').next().unwrap_or("").to_string();
+    let stale: Vec<usize> = j
+        .study_trials(id)
+        .iter()
+        .filter(|t| t.state == State::Running)
+        .filter_map(|t| {
+            let owner = t.system_attrs.get(OWNER_ATTR)?.as_str()?.to_string();
+            let (h, pid) = owner.rsplit_once(':')?;
+            let pid: i32 = pid.parse().ok()?;
+            (h == host && owner != me && !pid_alive(pid)).then_some(t.id)
+        })
+        .collect();
+    for tid in stale {
+        j.finish(
+            tid,
+            &w,
+            vec![("fail_reason".into(), Value::str("interrupted: its npid-tuner process is gone"))],
+            vec![],
+            State::Fail,
+            None,
+        )?;
+    }
+    Ok(id)
+}
+
+/// Runs the campaign; returns when `trials` more trials finished or the cap is reached.
+pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, String> {
+    let mut j = Journal::open(storage).map_err(|e| e.to_string())?;
+    let study_id = open_study(&mut j, study, &opt.study_name).map_err(|e| e.to_string())?;
+    let twin = Twin::new(study)?;
+    let owner = host_pid();
+    let journal = Mutex::new(j);
+    let started_count = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let complete = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let sample_ns = AtomicUsize::new(0);
+    let error: Mutex<Option<String>> = Mutex::new(None);
+    let t0 = Instant::now();
+    let space = study.distributions();
+    let last_print = Mutex::new(Instant::now() - Duration::from_secs(10));
+    let workers = opt.workers.max(1).min(opt.trials.max(1));
+
+    let worker = |k: usize| -> Result<(), String> {
+        let wid = journal.lock().unwrap().worker_id(k);
+        loop {
+            if stop.load(Ordering::SeqCst) {
+                return Ok(());
+            }
+            // Claim one of this invocation's trials before creating it, so N is exact.
+            if started_count.fetch_add(1, Ordering::SeqCst) >= opt.trials {
+                return Ok(());
+            }
+            let (tid, number, params) = {
+                let mut j = journal.lock().unwrap();
+                j.sync().map_err(|e| e.to_string())?;
+                if let Some(m) = opt.max_trials {
+                    let ts = j.study_trials(study_id);
+                    let used = ts
+                        .iter()
+                        .filter(|t| matches!(t.state, State::Complete | State::Running))
+                        .count();
+                    if used >= m {
+                        stop.store(true, Ordering::SeqCst);
+                        return Ok(());
+                    }
+                }
+                let (tid, number) = j.create_trial(study_id, &wid).map_err(|e| e.to_string())?;
+                j.set_trial_system_attr(tid, &wid, OWNER_ATTR, Value::str(owner.clone()))
+                    .map_err(|e| e.to_string())?;
+                let hist = observed(&j.study_trials(study_id));
+                let ts = Instant::now();
+                let mut rng = trial_rng(opt.seed, number);
+                let x = study.sampler.sample(&space, &hist, number, &mut rng);
+                sample_ns.fetch_add(ts.elapsed().as_nanos() as usize, Ordering::Relaxed);
+                let params: Vec<_> =
+                    space.iter().zip(&x).map(|((n, d), v)| (n.clone(), *v, d.clone())).collect();
+                j.set_params(tid, &wid, &params).map_err(|e| e.to_string())?;
+                (tid, number, x)
+            };
+            let out = twin.evaluate(study, &params);
+            let mut attrs = vec![
+                ("source".to_string(), Value::str("twin")),
+                ("npid_tuner:format".to_string(), Value::Int(FORMAT_VERSION)),
+            ];
+            if let Some(jv) = out.j {
+                attrs.push(("J".into(), Value::Float(jv)));
+            }
+            if let Some(r) = &out.reason {
+                attrs.push(("reason".into(), Value::str(r.clone())));
+            }
+            if let Some(m) = &out.metrics {
+                attrs.extend(metric_attrs(m));
+            }
+            {
+                let mut j = journal.lock().unwrap();
+                j.finish(tid, &wid, attrs, vec![], out.state, out.value).map_err(|e| e.to_string())?;
+                let n = done.fetch_add(1, Ordering::SeqCst) + 1;
+                if out.state == State::Complete {
+                    complete.fetch_add(1, Ordering::SeqCst);
+                }
+                if !opt.quiet {
+                    let mut lp = last_print.lock().unwrap();
+                    if lp.elapsed() > Duration::from_millis(500) || n == opt.trials {
+                        *lp = Instant::now();
+                        let el = t0.elapsed().as_secs_f64();
+                        let rate = n as f64 / el.max(1e-9);
+                        let eta = (opt.trials - n) as f64 / rate.max(1e-9);
+                        let b = best(&j.study_trials(study_id));
+                        eprintln!(
+                            "trial {n} of {} (study #{number}, {}){}  {:.1} trials/s  ETA {:.0} s",
+                            opt.trials,
+                            crate::journal::state_name(out.state),
+                            b.map_or(String::new(), |(bn, bv)| format!("  best J {bv:.4} (#{bn})")),
+                            rate,
+                            eta
+                        );
+                        let _ = std::io::stderr().flush();
+                    }
+                }
+                let _ = tid;
+            }
+        }
+    };
+
+    std::thread::scope(|s| {
+        let handles: Vec<_> = (0..workers)
+            .map(|k| {
+                let w = &worker;
+                let stop = &stop;
+                let error = &error;
+                s.spawn(move || {
+                    if let Err(e) = w(k) {
+                        stop.store(true, Ordering::SeqCst);
+                        error.lock().unwrap().get_or_insert(e);
+                    }
+                })
+            })
+            .collect();
+        for h in handles {
+            let _ = h.join();
+        }
+    });
+    if let Some(e) = error.into_inner().unwrap() {
+        return Err(e);
+    }
+    let j = journal.into_inner().unwrap();
+    let n = done.load(Ordering::SeqCst);
+    Ok(Summary {
+        finished: n,
+        complete: complete.load(Ordering::SeqCst),
+        failed: n - complete.load(Ordering::SeqCst),
+        wall_s: t0.elapsed().as_secs_f64(),
+        sample_s: sample_ns.load(Ordering::Relaxed) as f64 * 1e-9,
+        best: best(&j.study_trials(study_id)),
+    })
+}
