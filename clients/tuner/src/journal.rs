@@ -97,6 +97,7 @@ pub struct FileBackend {
     lock: PathBuf,
     /// (log number, byte offset) of the first record not yet read.
     resume: (usize, u64),
+    grace: Duration,
 }
 
 impl FileBackend {
@@ -105,7 +106,18 @@ impl FileBackend {
         OpenOptions::new().create(true).append(true).open(path).map_err(|e| io(path, e))?;
         let mut lock = path.as_os_str().to_owned();
         lock.push(".lock");
-        Ok(FileBackend { path: path.to_path_buf(), lock: PathBuf::from(lock), resume: (0, 0) })
+        Ok(FileBackend {
+            path: path.to_path_buf(),
+            lock: PathBuf::from(lock),
+            resume: (0, 0),
+            grace: LOCK_GRACE,
+        })
+    }
+
+    /// A shorter grace period than Optuna's 30 s (tests of the stale-lock rule).
+    pub fn with_grace(mut self, grace: Duration) -> FileBackend {
+        self.grace = grace;
+        self
     }
 
     fn acquire(&self) -> Result<LockGuard<'_>, StorageError> {
@@ -126,11 +138,11 @@ impl FileBackend {
                         seen_mtime = mtime;
                         unchanged_since = Instant::now();
                     }
-                    if unchanged_since.elapsed() > LOCK_GRACE {
+                    if unchanged_since.elapsed() > self.grace {
                         eprintln!(
-                            "npid-tuner: {} not released for {} s: breaking it",
+                            "npid-tuner: {} not released for {:.0} s: breaking it",
                             self.lock.display(),
-                            LOCK_GRACE.as_secs()
+                            self.grace.as_secs_f64()
                         );
                         if release(&self.lock).is_ok() {
                             sleep = Duration::from_millis(1);
@@ -294,8 +306,12 @@ pub struct Journal {
 
 impl Journal {
     pub fn open(url: &str) -> Result<Journal, StorageError> {
+        Journal::with_backend(open_url(url)?)
+    }
+
+    pub fn with_backend(backend: Box<dyn Backend>) -> Result<Journal, StorageError> {
         let mut j = Journal {
-            backend: open_url(url)?,
+            backend,
             prefix: format!("{}-", uuid4()),
             read: 0,
             studies: BTreeMap::new(),

@@ -572,7 +572,10 @@ mod tests {
     fn truncnorm_matches_closed_forms() {
         use truncnorm::*;
         assert!((ndtr(0.0) - 0.5).abs() < 1e-15);
-        assert!((log_ndtr(-30.0) - (-454.321_174_072_089_8)).abs() < 1e-6, "{}", log_ndtr(-30.0));
+        // Python: math.log(0.5 * math.erfc(30 / math.sqrt(2))) (erfc does not underflow there).
+        assert!((log_ndtr(-30.0) - (-454.321_243_956_343_1)).abs() < 1e-9, "{}", log_ndtr(-30.0));
+        assert!((log_ndtr(-25.0) - (-316.639_408_008_020_15)).abs() < 1e-9);
+        assert!((log_ndtr(-19.0) - ndtr(-19.0).ln()).abs() < 1e-12);
         // Mass of [-1, 1] = erf(1/sqrt 2).
         assert!((log_gauss_mass(-1.0, 1.0).exp() - 0.682_689_492_137_086).abs() < 1e-12);
         assert!((log_gauss_mass(2.0, 3.0).exp() - (ndtr(3.0) - ndtr(2.0))).abs() < 1e-14);
