@@ -21,13 +21,16 @@ fn tmpdir(name: &str) -> PathBuf {
     d
 }
 
-/// Stage A's space with 3 s trials (and optional extra TOML), written into `dir`.
-fn short_study(dir: &Path, extra_objective: &str) -> PathBuf {
+/// Stage A's space with 3 s trials (and optionally another zeta growth limit line), in `dir`.
+fn short_study(dir: &Path, zeta_growth_line: &str) -> PathBuf {
     let text = std::fs::read_to_string(repo().join("config/studies/stage-a.toml")).unwrap();
     let text = text
         .replace("base = \"../trials/", &format!("base = \"{}/config/trials/", repo().display()))
         .replace("duration = 60.0", "duration = 3.0")
-        .replace("[objective]", &format!("[objective]\n{extra_objective}"));
+        .replace(
+            "zeta_growth_max = 0.18",
+            if zeta_growth_line.is_empty() { "zeta_growth_max = 0.18" } else { zeta_growth_line },
+        );
     let p = dir.join("short.toml");
     std::fs::write(&p, text).unwrap();
     p
