@@ -93,6 +93,11 @@ enum Command {
         #[arg(long, default_value = "../shared/data/companion/data/optuna_trials/nussbaum_plus_optuna_20260409_trials.csv")]
         archive: PathBuf,
     },
+    /// For the interop tests: reads {"space": [[name, distribution JSON]], "observations":
+    /// [[internal values]], "points": [[...]]} on stdin and prints the Parzen estimator's log
+    /// density at each point (compared with Optuna's _ParzenEstimator).
+    #[command(hide = true)]
+    ParzenLogPdf,
     /// Optimisation history and J against each parameter, as PNG and SVG.
     Plot {
         study: PathBuf,
@@ -308,6 +313,38 @@ fn dispatch(c: Command) -> Result<(), String> {
             let id = runner::open_study(&mut j, &st, &name).map_err(|e| e.to_string())?;
             let (n, skipped) = crate::archive::import(&mut j, &st, id, &archive)?;
             println!("imported {n} hardware trials into {name} ({skipped} already there)");
+            Ok(())
+        }
+        Command::ParzenLogPdf => {
+            use std::io::Read as _;
+            let mut text = String::new();
+            std::io::stdin().read_to_string(&mut text).map_err(|e| e.to_string())?;
+            let v = crate::pyjson::parse(&text).map_err(|e| e.to_string())?;
+            let arr = |k: &str| match v.get(k) {
+                Some(Value::Array(a)) => Ok(a.clone()),
+                _ => Err(format!("no array {k}")),
+            };
+            let nums = |x: &Value| match x {
+                Value::Array(a) => a.iter().map(|y| y.as_f64().ok_or("not a number".to_string())).collect(),
+                _ => Err("not an array".to_string()),
+            };
+            let space = arr("space")?
+                .iter()
+                .map(|e| match e {
+                    Value::Array(p) if p.len() == 2 => Ok((
+                        p[0].as_str().ok_or("name")?.to_string(),
+                        crate::space::Distribution::from_json(p[1].as_str().ok_or("dist")?).map_err(|e| e.to_string())?,
+                    )),
+                    _ => Err("space entries are [name, distribution]".to_string()),
+                })
+                .collect::<Result<Vec<_>, String>>()?;
+            let obs = arr("observations")?.iter().map(nums).collect::<Result<Vec<Vec<f64>>, String>>()?;
+            let pe = crate::sampler::Parzen::new(&space, &obs, 1.0);
+            let out: Vec<Value> = arr("points")?
+                .iter()
+                .map(|p| nums(p).map(|x| Value::Float(pe.log_pdf(&x))))
+                .collect::<Result<_, String>>()?;
+            println!("{}", Value::Array(out).to_json());
             Ok(())
         }
         Command::Plot { study, s, out } => {
