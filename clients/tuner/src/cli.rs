@@ -20,9 +20,13 @@ struct Cli {
 
 #[derive(clap::Args)]
 struct StorageArgs {
-    /// Storage URL: journal:PATH (Optuna's JournalFileBackend format).
+    /// Storage URL: journal:PATH (Optuna's JournalFileBackend) or redis://HOST:PORT[/DB]
+    /// (Optuna's JournalRedisBackend).
     #[arg(long)]
     storage: String,
+    /// Optuna's Redis key prefix (default "", what optuna-dashboard uses).
+    #[arg(long, default_value = "")]
+    redis_prefix: String,
     /// Study name in the storage; default: the study file's `name` (or its stem).
     #[arg(long)]
     study_name: Option<String>,
@@ -131,7 +135,7 @@ fn study_name(study: Option<&Study>, s: &StorageArgs) -> Result<String, String> 
 }
 
 fn open_existing(s: &StorageArgs, name: &str) -> Result<(Journal, i64), String> {
-    let j = Journal::open(&s.storage).map_err(|e| e.to_string())?;
+    let j = Journal::open_prefixed(&s.storage, &s.redis_prefix).map_err(|e| e.to_string())?;
     let id = j.study_by_name(name).map(|st| st.id).ok_or_else(|| {
         let names: Vec<String> = j.studies().map(|st| st.name.clone()).collect();
         format!("{}: no study named {name:?} (studies: {names:?})", s.storage)
@@ -170,7 +174,7 @@ fn dispatch(c: Command) -> Result<(), String> {
                 return Err("--workers 0: need at least one".into());
             }
             let trials = trials.or(st.trials).ok_or("no --trials and no budget.trials in the study")?;
-            let opt = RunOptions { workers, trials, max_trials, seed: seed.unwrap_or(st.seed), study_name: name.clone(), quiet };
+            let opt = RunOptions { workers, trials, max_trials, seed: seed.unwrap_or(st.seed), study_name: name.clone(), quiet, redis_prefix: s.redis_prefix.clone() };
             let sum = runner::run(&st, &s.storage, &opt)?;
             let rate = sum.finished as f64 / sum.wall_s.max(1e-9);
             println!(
@@ -309,7 +313,7 @@ fn dispatch(c: Command) -> Result<(), String> {
         Command::Import { study, s, archive } => {
             let st = load_study(&study)?;
             let name = study_name(Some(&st), &s)?;
-            let mut j = Journal::open(&s.storage).map_err(|e| e.to_string())?;
+            let mut j = Journal::open_prefixed(&s.storage, &s.redis_prefix).map_err(|e| e.to_string())?;
             let id = runner::open_study(&mut j, &st, &name).map_err(|e| e.to_string())?;
             let (n, skipped) = crate::archive::import(&mut j, &st, id, &archive)?;
             println!("imported {n} hardware trials into {name} ({skipped} already there)");

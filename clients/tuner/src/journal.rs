@@ -247,8 +247,8 @@ impl Backend for FileBackend {
     }
 }
 
-/// `journal:PATH` (or a bare path). Other schemes are refused with the reason.
-pub fn open_url(url: &str) -> Result<Box<dyn Backend>, StorageError> {
+/// `journal:PATH` or `redis://HOST:PORT[/DB]` (with Optuna's key prefix `redis_prefix`).
+pub fn open_url(url: &str, redis_prefix: &str) -> Result<Box<dyn Backend>, StorageError> {
     let bad = |m: &str| StorageError::Url { url: url.to_string(), message: m.to_string() };
     if let Some(path) = url.strip_prefix("journal:") {
         if path.is_empty() {
@@ -256,10 +256,13 @@ pub fn open_url(url: &str) -> Result<Box<dyn Backend>, StorageError> {
         }
         return Ok(Box::new(FileBackend::open(Path::new(path))?));
     }
-    if url.starts_with("redis://") || url.starts_with("rediss://") {
-        return Err(bad("redis storage is not implemented in this version; use journal:PATH"));
+    if url.starts_with("redis://") {
+        return Ok(Box::new(crate::redis::RedisBackend::connect(url, redis_prefix)?));
     }
-    Err(bad("expected journal:PATH"))
+    if url.starts_with("rediss://") || url.starts_with("unix://") {
+        return Err(bad("only plain redis://HOST:PORT[/DB] is supported (no TLS, no socket)"));
+    }
+    Err(bad("expected journal:PATH or redis://HOST:PORT[/DB]"))
 }
 
 #[derive(Debug, Clone)]
@@ -306,7 +309,12 @@ pub struct Journal {
 
 impl Journal {
     pub fn open(url: &str) -> Result<Journal, StorageError> {
-        Journal::with_backend(open_url(url)?)
+        Journal::open_prefixed(url, "")
+    }
+
+    /// As [`Journal::open`], with Optuna's Redis key prefix (ignored for files).
+    pub fn open_prefixed(url: &str, redis_prefix: &str) -> Result<Journal, StorageError> {
+        Journal::with_backend(open_url(url, redis_prefix)?)
     }
 
     pub fn with_backend(backend: Box<dyn Backend>) -> Result<Journal, StorageError> {
@@ -395,20 +403,23 @@ impl Journal {
             .ok_or_else(|| StorageError::Other(format!("study {name:?} not created")))
     }
 
-    /// A new RUNNING trial; (trial id, number).
+    /// A new RUNNING trial with its system attributes in the same record (so a trial is never
+    /// without its owner, whenever the writer dies); (trial id, number).
     pub fn create_trial(
         &mut self,
         study_id: i64,
         worker: &str,
+        system_attrs: Vec<(String, Value)>,
     ) -> Result<(usize, u64), StorageError> {
-        self.write(
-            worker,
-            vec![Value::object(vec![
-                ("op_code", Value::Int(CREATE_TRIAL)),
-                ("study_id", Value::Int(study_id)),
-                ("datetime_start", Value::str(now_iso())),
-            ])],
-        )?;
+        let mut rec = vec![
+            ("op_code", Value::Int(CREATE_TRIAL)),
+            ("study_id", Value::Int(study_id)),
+            ("datetime_start", Value::str(now_iso())),
+        ];
+        if !system_attrs.is_empty() {
+            rec.push(("system_attrs", Value::Object(system_attrs)));
+        }
+        self.write(worker, vec![Value::object(rec)])?;
         let id = *self
             .last_created
             .get(worker)

@@ -7,6 +7,7 @@ pub mod cli;
 pub mod journal;
 pub mod plot;
 pub mod pyjson;
+pub mod redis;
 pub mod runner;
 pub mod sampler;
 pub mod space;

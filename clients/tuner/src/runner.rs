@@ -28,6 +28,8 @@ pub struct RunOptions {
     pub seed: u64,
     pub study_name: String,
     pub quiet: bool,
+    /// Optuna's Redis key prefix (redis:// storage only).
+    pub redis_prefix: String,
 }
 
 #[derive(Debug, Default, Clone)]
@@ -117,7 +119,7 @@ pub fn open_study(j: &mut Journal, study: &Study, name: &str) -> Result<i64, Sto
 
 /// Runs the campaign; returns when `trials` more trials finished or the cap is reached.
 pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, String> {
-    let mut j = Journal::open(storage).map_err(|e| e.to_string())?;
+    let mut j = Journal::open_prefixed(storage, &opt.redis_prefix).map_err(|e| e.to_string())?;
     let study_id = open_study(&mut j, study, &opt.study_name).map_err(|e| e.to_string())?;
     let twin = Twin::new(study)?;
     let owner = host_pid();
@@ -157,8 +159,8 @@ pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, St
                         return Ok(());
                     }
                 }
-                let (tid, number) = j.create_trial(study_id, &wid).map_err(|e| e.to_string())?;
-                j.set_trial_system_attr(tid, &wid, OWNER_ATTR, Value::str(owner.clone()))
+                let (tid, number) = j
+                    .create_trial(study_id, &wid, vec![(OWNER_ATTR.into(), Value::str(owner.clone()))])
                     .map_err(|e| e.to_string())?;
                 let hist = observed(&j.study_trials(study_id));
                 let ts = Instant::now();

@@ -37,7 +37,7 @@ fn short_study(dir: &Path, zeta_growth_line: &str) -> PathBuf {
 }
 
 fn opts(trials: usize, workers: usize, seed: u64) -> RunOptions {
-    RunOptions { workers, trials, max_trials: None, seed, study_name: "stage-a".into(), quiet: true }
+    RunOptions { workers, trials, max_trials: None, seed, study_name: "stage-a".into(), quiet: true, redis_prefix: String::new() }
 }
 
 fn params_sequence(url: &str) -> Vec<Vec<(String, f64)>> {
@@ -78,8 +78,9 @@ fn run_again_continues_the_study_and_fails_a_dead_process_trial() {
     let mut j = Journal::open(&url).unwrap();
     let w = j.worker_id(9);
     let sid = j.study_by_name("stage-a").unwrap().id;
-    let (orphan, orphan_number) = j.create_trial(sid, &w).unwrap();
-    j.set_trial_system_attr(orphan, &w, runner::OWNER_ATTR, Value::str(format!("{host}:{dead_pid}"))).unwrap();
+    let (_, orphan_number) = j
+        .create_trial(sid, &w, vec![(runner::OWNER_ATTR.into(), Value::str(format!("{host}:{dead_pid}")))])
+        .unwrap();
     drop(j);
     let sum = runner::run(&st, &url, &opts(3, 1, 1)).unwrap();
     assert_eq!(sum.finished, 3);

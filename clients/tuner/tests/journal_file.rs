@@ -53,7 +53,7 @@ fn records_round_trip_with_non_finite_values_and_one_key_per_attr() {
     let w = j.worker_id(0);
     let sid = j.create_study("s", &w).unwrap();
     assert_eq!(j.create_study("s", &w).unwrap(), sid, "load_if_exists");
-    let (tid, number) = j.create_trial(sid, &w).unwrap();
+    let (tid, number) = j.create_trial(sid, &w, vec![]).unwrap();
     assert_eq!((tid, number), (0, 0));
     let d = Distribution::Float { low: 0.0, high: 1.0, log: false, step: None };
     j.set_params(tid, &w, &[("x".into(), 0.25, d.clone())]).unwrap();
@@ -90,9 +90,9 @@ fn trial_ids_count_over_studies_and_numbers_within_one() {
     let w = j.worker_id(0);
     let a = j.create_study("a", &w).unwrap();
     let b = j.create_study("b", &w).unwrap();
-    assert_eq!(j.create_trial(a, &w).unwrap(), (0, 0));
-    assert_eq!(j.create_trial(b, &w).unwrap(), (1, 0));
-    assert_eq!(j.create_trial(a, &w).unwrap(), (2, 1));
+    assert_eq!(j.create_trial(a, &w, vec![]).unwrap(), (0, 0));
+    assert_eq!(j.create_trial(b, &w, vec![]).unwrap(), (1, 0));
+    assert_eq!(j.create_trial(a, &w, vec![]).unwrap(), (2, 1));
 }
 
 #[test]
@@ -134,7 +134,13 @@ fn a_stale_lock_is_broken_after_the_grace_period() {
 
 #[test]
 fn bad_storage_urls_are_refused() {
-    for (url, want) in [("sqlite:///x.db", "journal:PATH"), ("journal:", "file path"), ("redis://127.0.0.1:1", "redis")] {
+    for (url, want) in [
+        ("sqlite:///x.db", "journal:PATH"),
+        ("journal:", "file path"),
+        ("redis://127.0.0.1:1", "cannot connect"),
+        ("redis://127.0.0.1:port", "not a number"),
+        ("rediss://h:1", "no TLS"),
+    ] {
         let e = Journal::open(url).err().expect(url).to_string();
         assert!(e.contains(want), "{url}: {e}");
     }
