@@ -60,8 +60,7 @@ pub struct ArchivedTrial {
 }
 
 pub fn read_archive(path: &Path, study: &Study) -> Result<Vec<ArchivedTrial>, String> {
-    let text =
-        std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut lines = text.lines();
     let header = csv_fields(lines.next().ok_or(format!("{}: empty", path.display()))?);
     let col = |n: &str| {
@@ -76,25 +75,23 @@ pub fn read_archive(path: &Path, study: &Study) -> Result<Vec<ArchivedTrial>, St
         if f.len() != header.len() {
             return Err(format!("{at}: {} fields, header has {}", f.len(), header.len()));
         }
-        let num = |i: usize| f[i].parse::<f64>().map_err(|_| format!("{at}: {:?} is not a number", f[i]));
+        let num =
+            |i: usize| f[i].parse::<f64>().map_err(|_| format!("{at}: {:?} is not a number", f[i]));
         let number = num(i_num)? as i64;
-        let params_json = pyjson::parse(&f[i_params]).map_err(|e| format!("{at}: params_json: {e}"))?;
+        let params_json =
+            pyjson::parse(&f[i_params]).map_err(|e| format!("{at}: params_json: {e}"))?;
         let mut params = Vec::new();
         for p in &study.space {
             let v = params_json
                 .get(&p.name)
                 .ok_or(format!("{at}: trial {number} has no parameter {}", p.name))?;
-            let internal = p
-                .dist
-                .to_internal(v)
-                .filter(|x| p.dist.contains(*x))
-                .ok_or(format!(
-                    "{at}: trial {number}: {} = {} is outside the study's space {} (refused; widen \
+            let internal = p.dist.to_internal(v).filter(|x| p.dist.contains(*x)).ok_or(format!(
+                "{at}: trial {number}: {} = {} is outside the study's space {} (refused; widen \
                      the space or leave the trial out)",
-                    p.name,
-                    v.to_json(),
-                    p.dist.to_json()
-                ))?;
+                p.name,
+                v.to_json(),
+                p.dist.to_json()
+            ))?;
             params.push(internal);
         }
         let mut metrics = Vec::new();
@@ -169,6 +166,9 @@ mod tests {
 
     #[test]
     fn quoted_fields_keep_their_commas() {
-        assert_eq!(csv_fields(r#"1,"{""a"": 1, ""b"": 2}",x"#), vec!["1", r#"{"a": 1, "b": 2}"#, "x"]);
+        assert_eq!(
+            csv_fields(r#"1,"{""a"": 1, ""b"": 2}",x"#),
+            vec!["1", r#"{"a": 1, "b": 2}"#, "x"]
+        );
     }
 }

@@ -12,7 +12,11 @@ use crate::study::Study;
 use crate::twin::{metric_attrs, Twin};
 
 #[derive(Parser)]
-#[command(name = "npid-tuner", version, about = "TPE tuning campaigns on the twin, stored in Optuna's journal format")]
+#[command(
+    name = "npid-tuner",
+    version,
+    about = "TPE tuning campaigns on the twin, stored in Optuna's journal format"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -94,7 +98,10 @@ enum Command {
         #[command(flatten)]
         s: StorageArgs,
         /// The archive's trials CSV.
-        #[arg(long, default_value = "../shared/data/companion/data/optuna_trials/nussbaum_plus_optuna_20260409_trials.csv")]
+        #[arg(
+            long,
+            default_value = "../shared/data/companion/data/optuna_trials/nussbaum_plus_optuna_20260409_trials.csv"
+        )]
         archive: PathBuf,
     },
     /// For the interop tests: reads {"space": [[name, distribution JSON]], "observations":
@@ -163,7 +170,9 @@ fn dispatch(c: Command) -> Result<(), String> {
     match c {
         Command::Run { study, s, backend, workers, trials, max_trials, seed, quiet } => {
             if backend != "twin" {
-                return Err(format!("--backend {backend}: only twin is implemented (live is not yet)"));
+                return Err(format!(
+                    "--backend {backend}: only twin is implemented (live is not yet)"
+                ));
             }
             let st = load_study(&study)?;
             let name = study_name(Some(&st), &s)?;
@@ -173,8 +182,17 @@ fn dispatch(c: Command) -> Result<(), String> {
             if workers == 0 {
                 return Err("--workers 0: need at least one".into());
             }
-            let trials = trials.or(st.trials).ok_or("no --trials and no budget.trials in the study")?;
-            let opt = RunOptions { workers, trials, max_trials, seed: seed.unwrap_or(st.seed), study_name: name.clone(), quiet, redis_prefix: s.redis_prefix.clone() };
+            let trials =
+                trials.or(st.trials).ok_or("no --trials and no budget.trials in the study")?;
+            let opt = RunOptions {
+                workers,
+                trials,
+                max_trials,
+                seed: seed.unwrap_or(st.seed),
+                study_name: name.clone(),
+                quiet,
+                redis_prefix: s.redis_prefix.clone(),
+            };
             let sum = runner::run(&st, &s.storage, &opt)?;
             let rate = sum.finished as f64 / sum.wall_s.max(1e-9);
             println!(
@@ -201,7 +219,10 @@ fn dispatch(c: Command) -> Result<(), String> {
             let ts = j.study_trials(id);
             let (n, _) = runner::best(&ts).ok_or("no COMPLETE trial yet")?;
             let t = ts.iter().find(|t| t.number == n).expect("best is a trial");
-            println!("{}", serde_json::to_string_pretty(&trial_json(t)).map_err(|e| e.to_string())?);
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&trial_json(t)).map_err(|e| e.to_string())?
+            );
             Ok(())
         }
         Command::Show { study, s } => {
@@ -245,11 +266,9 @@ fn dispatch(c: Command) -> Result<(), String> {
                 .space
                 .iter()
                 .map(|p| {
-                    t.params
-                        .get(&p.name)
-                        .map(|(v, _)| *v)
-                        .filter(|v| p.dist.contains(*v))
-                        .ok_or(format!("trial {number}: {} missing or outside the study's space", p.name))
+                    t.params.get(&p.name).map(|(v, _)| *v).filter(|v| p.dist.contains(*v)).ok_or(
+                        format!("trial {number}: {} missing or outside the study's space", p.name),
+                    )
                 })
                 .collect::<Result<Vec<f64>, String>>()?;
             let cfg = st.config_for(&internal)?;
@@ -262,7 +281,8 @@ fn dispatch(c: Command) -> Result<(), String> {
                 st.base_path.display(),
                 st.space.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
             );
-            std::fs::write(&out, header + &cfg.to_toml_string()).map_err(|e| format!("{}: {e}", out.display()))?;
+            std::fs::write(&out, header + &cfg.to_toml_string())
+                .map_err(|e| format!("{}: {e}", out.display()))?;
             println!("wrote {}", out.display());
             Ok(())
         }
@@ -271,7 +291,9 @@ fn dispatch(c: Command) -> Result<(), String> {
             // Our parser, not serde_json's: it reads every float exactly (a bound given to the
             // last digit must compare equal to the study's bound).
             let v = crate::pyjson::parse(&params).map_err(|e| format!("--params: {e}"))?;
-            let Value::Object(obj) = &v else { return Err("--params: expected a JSON object".into()) };
+            let Value::Object(obj) = &v else {
+                return Err("--params: expected a JSON object".into());
+            };
             for (k, _) in obj {
                 if !st.space.iter().any(|p| &p.name == k) {
                     return Err(format!("--params: {k:?} is not a parameter of the study"));
@@ -281,11 +303,14 @@ fn dispatch(c: Command) -> Result<(), String> {
                 .space
                 .iter()
                 .map(|p| {
-                    let ext = v.get(&p.name).ok_or(format!("--params: {} missing", p.name))?.clone();
-                    p.dist
-                        .to_internal(&ext)
-                        .filter(|x| p.dist.contains(*x))
-                        .ok_or(format!("--params: {} = {} is outside {}", p.name, ext.to_json(), p.dist.to_json()))
+                    let ext =
+                        v.get(&p.name).ok_or(format!("--params: {} missing", p.name))?.clone();
+                    p.dist.to_internal(&ext).filter(|x| p.dist.contains(*x)).ok_or(format!(
+                        "--params: {} = {} is outside {}",
+                        p.name,
+                        ext.to_json(),
+                        p.dist.to_json()
+                    ))
                 })
                 .collect::<Result<Vec<f64>, String>>()?;
             let twin = Twin::new(&st)?;
@@ -297,7 +322,9 @@ fn dispatch(c: Command) -> Result<(), String> {
                 .map(|(p, v)| (p.name.clone(), p.dist.to_external(*v).to_serde()))
                 .collect();
             let metrics = out.metrics.as_ref().map(|m| {
-                serde_json::Value::Object(metric_attrs(m).into_iter().map(|(k, v)| (k, v.to_serde())).collect())
+                serde_json::Value::Object(
+                    metric_attrs(m).into_iter().map(|(k, v)| (k, v.to_serde())).collect(),
+                )
             });
             let j = serde_json::json!({
                 "params": ps,
@@ -313,7 +340,8 @@ fn dispatch(c: Command) -> Result<(), String> {
         Command::Import { study, s, archive } => {
             let st = load_study(&study)?;
             let name = study_name(Some(&st), &s)?;
-            let mut j = Journal::open_prefixed(&s.storage, &s.redis_prefix).map_err(|e| e.to_string())?;
+            let mut j =
+                Journal::open_prefixed(&s.storage, &s.redis_prefix).map_err(|e| e.to_string())?;
             let id = runner::open_study(&mut j, &st, &name).map_err(|e| e.to_string())?;
             let (n, skipped) = crate::archive::import(&mut j, &st, id, &archive)?;
             println!("imported {n} hardware trials into {name} ({skipped} already there)");
@@ -329,7 +357,9 @@ fn dispatch(c: Command) -> Result<(), String> {
                 _ => Err(format!("no array {k}")),
             };
             let nums = |x: &Value| match x {
-                Value::Array(a) => a.iter().map(|y| y.as_f64().ok_or("not a number".to_string())).collect(),
+                Value::Array(a) => {
+                    a.iter().map(|y| y.as_f64().ok_or("not a number".to_string())).collect()
+                }
                 _ => Err("not an array".to_string()),
             };
             let space = arr("space")?
@@ -337,12 +367,14 @@ fn dispatch(c: Command) -> Result<(), String> {
                 .map(|e| match e {
                     Value::Array(p) if p.len() == 2 => Ok((
                         p[0].as_str().ok_or("name")?.to_string(),
-                        crate::space::Distribution::from_json(p[1].as_str().ok_or("dist")?).map_err(|e| e.to_string())?,
+                        crate::space::Distribution::from_json(p[1].as_str().ok_or("dist")?)
+                            .map_err(|e| e.to_string())?,
                     )),
                     _ => Err("space entries are [name, distribution]".to_string()),
                 })
                 .collect::<Result<Vec<_>, String>>()?;
-            let obs = arr("observations")?.iter().map(nums).collect::<Result<Vec<Vec<f64>>, String>>()?;
+            let obs =
+                arr("observations")?.iter().map(nums).collect::<Result<Vec<Vec<f64>>, String>>()?;
             let pe = crate::sampler::Parzen::new(&space, &obs, 1.0);
             let out: Vec<Value> = arr("points")?
                 .iter()

@@ -457,7 +457,9 @@ impl Journal {
             ),
             (
                 "params",
-                Value::Object(params.iter().map(|(n, v, _)| (n.clone(), Value::Float(*v))).collect()),
+                Value::Object(
+                    params.iter().map(|(n, v, _)| (n.clone(), Value::Float(*v))).collect(),
+                ),
             ),
             ("user_attrs", Value::Object(user_attrs)),
             ("system_attrs", Value::Object(system_attrs)),
@@ -606,7 +608,11 @@ impl Journal {
                 let key = if op == SET_STUDY_USER_ATTR { "user_attr" } else { "system_attr" };
                 let (k, v) = one_attr(key)?;
                 if let Some(s) = self.studies.get_mut(&int("study_id")?) {
-                    let m = if op == SET_STUDY_USER_ATTR { &mut s.user_attrs } else { &mut s.system_attrs };
+                    let m = if op == SET_STUDY_USER_ATTR {
+                        &mut s.user_attrs
+                    } else {
+                        &mut s.system_attrs
+                    };
                     m.insert(k, v);
                 }
             }
@@ -626,7 +632,10 @@ impl Journal {
                 if let Some(Value::Object(kv)) = log.get("distributions") {
                     for (k, v) in kv {
                         let s = v.as_str().ok_or("distribution is not a string")?;
-                        dists.insert(k.clone(), Distribution::from_json(s).map_err(|e| e.to_string())?);
+                        dists.insert(
+                            k.clone(),
+                            Distribution::from_json(s).map_err(|e| e.to_string())?,
+                        );
                     }
                 }
                 let mut params = BTreeMap::new();
@@ -643,7 +652,9 @@ impl Journal {
                     }
                 };
                 let values = match (log.get("values"), log.get("value")) {
-                    (Some(Value::Array(a)), _) => Some(a.iter().filter_map(Value::as_f64).collect()),
+                    (Some(Value::Array(a)), _) => {
+                        Some(a.iter().filter_map(Value::as_f64).collect())
+                    }
                     (_, Some(v)) => v.as_f64().map(|x| vec![x]),
                     _ => None,
                 };
@@ -668,7 +679,8 @@ impl Journal {
                     return Ok(());
                 }
                 let name = log.get("param_name").and_then(Value::as_str).ok_or("no param_name")?;
-                let v = log.get("param_value_internal").and_then(Value::as_f64).ok_or("no value")?;
+                let v =
+                    log.get("param_value_internal").and_then(Value::as_f64).ok_or("no value")?;
                 let d = log.get("distribution").and_then(Value::as_str).ok_or("no distribution")?;
                 let d = Distribution::from_json(d).map_err(|e| e.to_string())?;
                 // Optuna's check_distribution_compatibility against the study's first use.
@@ -695,7 +707,8 @@ impl Journal {
                     return Ok(());
                 }
                 if state == State::Running {
-                    t.datetime_start = log.get("datetime_start").and_then(Value::as_str).map(str::to_string);
+                    t.datetime_start =
+                        log.get("datetime_start").and_then(Value::as_str).map(str::to_string);
                 }
                 if matches!(state, State::Complete | State::Pruned | State::Fail) {
                     t.datetime_complete =
@@ -713,7 +726,11 @@ impl Journal {
                 let (k, v) = one_attr(key)?;
                 if self.updatable(id) {
                     let t = &mut self.trials[id];
-                    let m = if op == SET_TRIAL_USER_ATTR { &mut t.user_attrs } else { &mut t.system_attrs };
+                    let m = if op == SET_TRIAL_USER_ATTR {
+                        &mut t.user_attrs
+                    } else {
+                        &mut t.system_attrs
+                    };
                     m.insert(k, v);
                 }
             }

@@ -315,10 +315,9 @@ impl Parser<'_> {
                 return Ok(Value::Int(i));
             }
         }
-        s.parse::<f64>().map(Value::Float).map_err(|_| ParseError {
-            pos: start,
-            message: format!("bad number {s:?}"),
-        })
+        s.parse::<f64>()
+            .map(Value::Float)
+            .map_err(|_| ParseError { pos: start, message: format!("bad number {s:?}") })
     }
     fn string(&mut self) -> Result<String, ParseError> {
         self.i += 1; // opening quote
@@ -394,10 +393,7 @@ mod tests {
         assert_eq!(vals[2], Value::Float(f64::NEG_INFINITY));
         assert_eq!(vals[4], Value::Int(2));
         assert_eq!(v.get("s").unwrap().as_str(), Some("aé"));
-        assert_eq!(
-            v.to_json(),
-            r#"{"values":[NaN,Infinity,-Infinity,1.5,2],"s":"a\u00e9"}"#
-        );
+        assert_eq!(v.to_json(), r#"{"values":[NaN,Infinity,-Infinity,1.5,2],"s":"a\u00e9"}"#);
     }
 
     #[test]

@@ -14,7 +14,8 @@ use crate::pyjson::{self, Value};
 
 /// The script Optuna's append_logs evaluates (non-cluster mode), so both allocate log numbers
 /// the same way.
-const APPEND_SCRIPT: &str = "local i = redis.call('incr', string.format('%s:log_number', ARGV[1])) \
+const APPEND_SCRIPT: &str =
+    "local i = redis.call('incr', string.format('%s:log_number', ARGV[1])) \
                              redis.call('set', string.format('%s:log:%d', ARGV[1], i), ARGV[2])";
 
 /// How long a record whose number is allocated may stay missing (a cluster-mode writer between
@@ -56,10 +57,12 @@ fn parse_url(url: &str) -> Result<(String, i64, Option<String>), String> {
     if hostport.is_empty() {
         return Err("no host".into());
     }
-    let hostport = if hostport.contains(':') { hostport.to_string() } else { format!("{hostport}:6379") };
+    let hostport =
+        if hostport.contains(':') { hostport.to_string() } else { format!("{hostport}:6379") };
     let (_, port) = hostport.rsplit_once(':').expect("has a colon");
     port.parse::<u16>().map_err(|_| format!("port {port:?} is not a number"))?;
-    let password = auth.map(|a| a.split_once(':').map_or(a, |(_, p)| p).to_string()).filter(|p| !p.is_empty());
+    let password =
+        auth.map(|a| a.split_once(':').map_or(a, |(_, p)| p).to_string()).filter(|p| !p.is_empty());
     Ok((hostport, db, password))
 }
 
@@ -99,7 +102,10 @@ impl RedisBackend {
             out.extend_from_slice(a);
             out.extend_from_slice(b"\r\n");
         }
-        self.conn.get_mut().write_all(&out).map_err(|e| self.err(format!("connection lost: {e}")))?;
+        self.conn
+            .get_mut()
+            .write_all(&out)
+            .map_err(|e| self.err(format!("connection lost: {e}")))?;
         match self.reply()? {
             Reply::Error(e) => Err(self.err(format!("{}: {e}", String::from_utf8_lossy(args[0])))),
             r => Ok(r),
@@ -108,7 +114,8 @@ impl RedisBackend {
 
     fn line(&mut self) -> Result<String, StorageError> {
         let mut l = String::new();
-        let n = self.conn.read_line(&mut l).map_err(|e| self.err(format!("connection lost: {e}")))?;
+        let n =
+            self.conn.read_line(&mut l).map_err(|e| self.err(format!("connection lost: {e}")))?;
         if n == 0 {
             return Err(self.err("connection closed by the server".into()));
         }
@@ -129,7 +136,9 @@ impl RedisBackend {
                     Reply::Bulk(None)
                 } else {
                     let mut buf = vec![0u8; n as usize + 2];
-                    self.conn.read_exact(&mut buf).map_err(|e| self.err(format!("connection lost: {e}")))?;
+                    self.conn
+                        .read_exact(&mut buf)
+                        .map_err(|e| self.err(format!("connection lost: {e}")))?;
                     buf.truncate(n as usize);
                     Reply::Bulk(Some(buf))
                 }
@@ -175,7 +184,10 @@ impl Backend for RedisBackend {
                     break b;
                 }
                 if started.elapsed() > MISSING_RECORD_WAIT {
-                    return Err(self.err(format!("{rkey} is still missing after {} s", MISSING_RECORD_WAIT.as_secs())));
+                    return Err(self.err(format!(
+                        "{rkey} is still missing after {} s",
+                        MISSING_RECORD_WAIT.as_secs()
+                    )));
                 }
                 std::thread::sleep(sleep);
                 sleep = (sleep * 2).min(Duration::from_secs(10));
@@ -188,7 +200,11 @@ impl Backend for RedisBackend {
                 // As Optuna: only the newest record may be unreadable (it is then not consumed).
                 Err(_) if n == max => break,
                 Err(message) => {
-                    return Err(StorageError::Garbled { path: format!("{} ({rkey})", self.url), line: n as usize + 1, message })
+                    return Err(StorageError::Garbled {
+                        path: format!("{} ({rkey})", self.url),
+                        line: n as usize + 1,
+                        message,
+                    })
                 }
             }
         }
@@ -201,7 +217,13 @@ impl Backend for RedisBackend {
         for r in records {
             // json.dumps(log) with Python's default separators, byte for byte what Optuna writes.
             let text = r.to_json_spaced();
-            self.command(&[b"EVAL", APPEND_SCRIPT.as_bytes(), b"0", self.prefix.clone().as_bytes(), text.as_bytes()])?;
+            self.command(&[
+                b"EVAL",
+                APPEND_SCRIPT.as_bytes(),
+                b"0",
+                self.prefix.clone().as_bytes(),
+                text.as_bytes(),
+            ])?;
         }
         Ok(())
     }
@@ -221,7 +243,10 @@ mod tests {
 
     #[test]
     fn urls_as_redis_py_reads_them() {
-        assert_eq!(parse_url("redis://127.0.0.1:6390").unwrap(), ("127.0.0.1:6390".into(), 0, None));
+        assert_eq!(
+            parse_url("redis://127.0.0.1:6390").unwrap(),
+            ("127.0.0.1:6390".into(), 0, None)
+        );
         assert_eq!(parse_url("redis://h/3").unwrap(), ("h:6379".into(), 3, None));
         assert_eq!(parse_url("redis://:pw@h:1/2").unwrap(), ("h:1".into(), 2, Some("pw".into())));
         assert!(parse_url("redis://h:port").is_err());

@@ -160,7 +160,11 @@ pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, St
                     }
                 }
                 let (tid, number) = j
-                    .create_trial(study_id, &wid, vec![(OWNER_ATTR.into(), Value::str(owner.clone()))])
+                    .create_trial(
+                        study_id,
+                        &wid,
+                        vec![(OWNER_ATTR.into(), Value::str(owner.clone()))],
+                    )
                     .map_err(|e| e.to_string())?;
                 let hist = observed(&j.study_trials(study_id));
                 let ts = Instant::now();
@@ -188,7 +192,8 @@ pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, St
             }
             {
                 let mut j = journal.lock().unwrap();
-                j.finish(tid, &wid, attrs, vec![], out.state, out.value).map_err(|e| e.to_string())?;
+                j.finish(tid, &wid, attrs, vec![], out.state, out.value)
+                    .map_err(|e| e.to_string())?;
                 let n = done.fetch_add(1, Ordering::SeqCst) + 1;
                 if out.state == State::Complete {
                     complete.fetch_add(1, Ordering::SeqCst);

@@ -208,7 +208,10 @@ impl Distribution {
         let a = v.get("attributes").ok_or_else(|| bad("no attributes"))?;
         let f = |k: &str| a.get(k).and_then(Value::as_f64).ok_or_else(|| bad(&format!("no {k}")));
         let i = |k: &str| {
-            a.get(k).and_then(Value::as_f64).map(|x| x as i64).ok_or_else(|| bad(&format!("no {k}")))
+            a.get(k)
+                .and_then(Value::as_f64)
+                .map(|x| x as i64)
+                .ok_or_else(|| bad(&format!("no {k}")))
         };
         let b = |k: &str| matches!(a.get(k), Some(Value::Bool(true)));
         let d = match name {

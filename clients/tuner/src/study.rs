@@ -200,11 +200,15 @@ impl Study {
         stem: &str,
     ) -> Result<Study, StudyError> {
         let f = || file.to_string();
-        let key_err = |key: &str, message: String| StudyError::Key { file: f(), key: key.into(), message };
-        let raw: RawStudy =
-            toml::from_str(text).map_err(|e| StudyError::Parse { file: f(), message: e.to_string() })?;
+        let key_err =
+            |key: &str, message: String| StudyError::Key { file: f(), key: key.into(), message };
+        let raw: RawStudy = toml::from_str(text)
+            .map_err(|e| StudyError::Parse { file: f(), message: e.to_string() })?;
         if raw.space.is_empty() {
-            return Err(key_err("space", "the search space is empty: add at least one [space.NAME]".into()));
+            return Err(key_err(
+                "space",
+                "the search space is empty: add at least one [space.NAME]".into(),
+            ));
         }
         let base_path = dir.join(&raw.base);
         let mut base_table: toml::Table = {
@@ -215,7 +219,8 @@ impl Study {
             // Validate it as a controller config first, so its own errors name its file.
             Config::from_toml_str(&t, &base_path.display().to_string())
                 .map_err(|source| StudyError::Base { file: f(), source })?;
-            toml::from_str(&t).map_err(|e| StudyError::Parse { file: f(), message: e.to_string() })?
+            toml::from_str(&t)
+                .map_err(|e| StudyError::Parse { file: f(), message: e.to_string() })?
         };
         let p = &raw.protocol;
         if let Some(d) = p.duration {
@@ -235,12 +240,15 @@ impl Study {
         for (name, rp) in &raw.space {
             let k = format!("space.{name}");
             let need = |v: &Option<toml::Value>, what: &str| {
-                v.clone().ok_or_else(|| key_err(&format!("{k}.{what}"), format!("required for type = {:?}", rp.kind)))
+                v.clone().ok_or_else(|| {
+                    key_err(&format!("{k}.{what}"), format!("required for type = {:?}", rp.kind))
+                })
             };
             let dist = match rp.kind.as_str() {
                 "float" => {
                     let g = |v: toml::Value, w: &str| {
-                        num(&v).ok_or_else(|| key_err(&format!("{k}.{w}"), "must be a number".into()))
+                        num(&v)
+                            .ok_or_else(|| key_err(&format!("{k}.{w}"), "must be a number".into()))
                     };
                     let step = match &rp.step {
                         Some(s) => Some(g(s.clone(), "step")?),
@@ -255,7 +263,9 @@ impl Study {
                 }
                 "int" => {
                     let g = |v: toml::Value, w: &str| {
-                        int(&v).ok_or_else(|| key_err(&format!("{k}.{w}"), "must be an integer".into()))
+                        int(&v).ok_or_else(|| {
+                            key_err(&format!("{k}.{w}"), "must be an integer".into())
+                        })
                     };
                     let step = match &rp.step {
                         Some(s) => g(s.clone(), "step")?,
@@ -275,22 +285,33 @@ impl Study {
                     let choices = rp
                         .choices
                         .as_ref()
-                        .ok_or_else(|| key_err(&format!("{k}.choices"), "required for a categorical".into()))?
+                        .ok_or_else(|| {
+                            key_err(&format!("{k}.choices"), "required for a categorical".into())
+                        })?
                         .iter()
                         .map(|c| {
                             toml_to_value(c).ok_or_else(|| {
-                                key_err(&format!("{k}.choices"), "choices must be strings, numbers or booleans".into())
+                                key_err(
+                                    &format!("{k}.choices"),
+                                    "choices must be strings, numbers or booleans".into(),
+                                )
                             })
                         })
                         .collect::<Result<Vec<_>, _>>()?;
                     Distribution::Categorical { choices }
                 }
                 other => {
-                    return Err(key_err(&format!("{k}.type"), format!("{other:?}: expected float, int or categorical")))
+                    return Err(key_err(
+                        &format!("{k}.type"),
+                        format!("{other:?}: expected float, int or categorical"),
+                    ))
                 }
             };
             if rp.choices.is_some() && rp.kind != "categorical" {
-                return Err(key_err(&format!("{k}.choices"), "only for type = \"categorical\"".into()));
+                return Err(key_err(
+                    &format!("{k}.choices"),
+                    "only for type = \"categorical\"".into(),
+                ));
             }
             dist.validate(name).map_err(|source| StudyError::Space { file: f(), source })?;
             let key = match &rp.key {
@@ -298,7 +319,12 @@ impl Study {
                     Some((s, kk)) if !s.is_empty() && !kk.is_empty() && !kk.contains('.') => {
                         (s.to_string(), kk.to_string())
                     }
-                    _ => return Err(key_err(&format!("{k}.key"), format!("{dotted:?}: expected SECTION.KEY"))),
+                    _ => {
+                        return Err(key_err(
+                            &format!("{k}.key"),
+                            format!("{dotted:?}: expected SECTION.KEY"),
+                        ))
+                    }
                 },
                 None => {
                     let holders: Vec<&String> = base_table
@@ -338,12 +364,18 @@ impl Study {
                 })
             }
             "random" => {
-                if s.n_startup_trials.is_some() || s.n_ei_candidates.is_some() || s.multivariate.is_some() || s.constant_liar.is_some() {
+                if s.n_startup_trials.is_some()
+                    || s.n_ei_candidates.is_some()
+                    || s.multivariate.is_some()
+                    || s.constant_liar.is_some()
+                {
                     return Err(key_err("sampler", "random takes no TPE settings".into()));
                 }
                 Sampler::Random
             }
-            other => return Err(key_err("sampler.kind", format!("{other:?}: expected tpe or random"))),
+            other => {
+                return Err(key_err("sampler.kind", format!("{other:?}: expected tpe or random")))
+            }
         };
         if let Sampler::Tpe(t) = sampler {
             if t.n_ei_candidates == 0 {
@@ -414,10 +446,12 @@ impl Study {
     /// The controller config of a trial: the base with the internal values set. Errors name the
     /// key and the reason (the config's own range checks apply).
     pub fn config_for(&self, internal: &[f64]) -> Result<Config, String> {
-        let mut t: toml::Table = toml::from_str(&self.base.to_toml_string()).map_err(|e| e.to_string())?;
+        let mut t: toml::Table =
+            toml::from_str(&self.base.to_toml_string()).map_err(|e| e.to_string())?;
         for (p, &v) in self.space.iter().zip(internal) {
             let ext = p.dist.to_external(v);
-            let tv = value_to_toml(&ext).ok_or_else(|| format!("{}: value {ext:?} has no TOML form", p.name))?;
+            let tv = value_to_toml(&ext)
+                .ok_or_else(|| format!("{}: value {ext:?} has no TOML form", p.name))?;
             section(&mut t, &p.key.0).insert(p.key.1.clone(), tv);
         }
         let cfg = Config::deserialize(toml::Value::Table(t)).map_err(|e| e.to_string())?;

@@ -77,7 +77,8 @@ pub fn score(study: &Study, metrics: RunMetrics, trip: Option<String>) -> Outcom
     let inputs = ScoreInputs::from(&metrics);
     let tuner = &study.objective;
     let j = tuner.score_j(&inputs);
-    let mut out = Outcome { state: State::Fail, value: None, j: Some(j), reason: None, metrics: None };
+    let mut out =
+        Outcome { state: State::Fail, value: None, j: Some(j), reason: None, metrics: None };
     if let Some(t) = trip {
         out.reason = Some(format!("guard trip: {t}"));
     } else if let Some(r) = tuner.reject(&inputs) {
@@ -96,7 +97,10 @@ pub fn score(study: &Study, metrics: RunMetrics, trip: Option<String>) -> Outcom
             "penalised: soft limit exceeded (zeta_growth {:.4} > {}{})",
             inputs.zeta_growth,
             tuner.zeta_growth_max,
-            inputs.tail_p95_deg.map_or(String::new(), |t| format!(", tail P95 {t:.3} vs {}", tuner.tail_p95_max_deg))
+            inputs.tail_p95_deg.map_or(String::new(), |t| format!(
+                ", tail P95 {t:.3} vs {}",
+                tuner.tail_p95_max_deg
+            ))
         ));
     } else {
         out.state = State::Complete;

@@ -37,24 +37,37 @@ fn short_study(dir: &Path, zeta_growth_line: &str) -> PathBuf {
 }
 
 fn opts(trials: usize, workers: usize, seed: u64) -> RunOptions {
-    RunOptions { workers, trials, max_trials: None, seed, study_name: "stage-a".into(), quiet: true, redis_prefix: String::new() }
+    RunOptions {
+        workers,
+        trials,
+        max_trials: None,
+        seed,
+        study_name: "stage-a".into(),
+        quiet: true,
+        redis_prefix: String::new(),
+    }
 }
 
 fn params_sequence(url: &str) -> Vec<Vec<(String, f64)>> {
     let j = Journal::open(url).unwrap();
     let id = j.study_by_name("stage-a").unwrap().id;
-    j.study_trials(id).iter().map(|t| t.params.iter().map(|(k, (v, _))| (k.clone(), *v)).collect()).collect()
+    j.study_trials(id)
+        .iter()
+        .map(|t| t.params.iter().map(|(k, (v, _))| (k.clone(), *v)).collect())
+        .collect()
 }
 
 #[test]
 fn a_seed_gives_the_same_trial_sequence_in_serial_mode() {
     let d = tmpdir("serial");
     let st = Study::load(&short_study(&d, "")).unwrap();
-    let urls: Vec<String> = (0..3).map(|k| format!("journal:{}", d.join(format!("{k}.log")).display())).collect();
+    let urls: Vec<String> =
+        (0..3).map(|k| format!("journal:{}", d.join(format!("{k}.log")).display())).collect();
     runner::run(&st, &urls[0], &opts(13, 1, 5)).unwrap();
     runner::run(&st, &urls[1], &opts(13, 1, 5)).unwrap();
     runner::run(&st, &urls[2], &opts(13, 1, 6)).unwrap();
-    let (a, b, c) = (params_sequence(&urls[0]), params_sequence(&urls[1]), params_sequence(&urls[2]));
+    let (a, b, c) =
+        (params_sequence(&urls[0]), params_sequence(&urls[1]), params_sequence(&urls[2]));
     assert_eq!(a.len(), 13);
     assert_eq!(a, b, "same seed, same sequence (including the TPE trials 10..12)");
     assert_ne!(a, c);
@@ -79,7 +92,11 @@ fn run_again_continues_the_study_and_fails_a_dead_process_trial() {
     let w = j.worker_id(9);
     let sid = j.study_by_name("stage-a").unwrap().id;
     let (_, orphan_number) = j
-        .create_trial(sid, &w, vec![(runner::OWNER_ATTR.into(), Value::str(format!("{host}:{dead_pid}")))])
+        .create_trial(
+            sid,
+            &w,
+            vec![(runner::OWNER_ATTR.into(), Value::str(format!("{host}:{dead_pid}")))],
+        )
         .unwrap();
     drop(j);
     let sum = runner::run(&st, &url, &opts(3, 1, 1)).unwrap();
@@ -129,7 +146,10 @@ const ARCHIVE_BEST: &str = r#"{"alpha": 7.107283546801352, "gamma_adapt": 8.7187
 #[test]
 fn eval_prints_one_json_object_even_when_penalised() {
     let d = tmpdir("eval");
-    let ok = bin().args(["eval", short_study(&d, "").to_str().unwrap(), "--params", ARCHIVE_BEST]).output().unwrap();
+    let ok = bin()
+        .args(["eval", short_study(&d, "").to_str().unwrap(), "--params", ARCHIVE_BEST])
+        .output()
+        .unwrap();
     assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
     let v: serde_json::Value = serde_json::from_slice(&ok.stdout).unwrap();
     assert_eq!(v["state"], "COMPLETE");
@@ -137,13 +157,20 @@ fn eval_prints_one_json_object_even_when_penalised() {
     // The lower bound of sigma_mod is the archive's value to the last digit: it must be inside.
     // (Checked on the text: serde_json's default float parser is not exact to the last bit.)
     assert!(String::from_utf8_lossy(&ok.stdout).contains(r#""sigma_mod":0.24607088245242262"#));
-    for k in ["mae_deg", "rmse_deg", "p95_deg", "max_deg", "u_sat_ratio", "zeta_growth", "span_ratio"] {
+    for k in
+        ["mae_deg", "rmse_deg", "p95_deg", "max_deg", "u_sat_ratio", "zeta_growth", "span_ratio"]
+    {
         assert!(v["metrics"][k].is_number(), "{k}");
     }
     // Any zeta growth exceeds a zero limit: the archive's penalty, still exit 0.
     let d2 = tmpdir("eval-pen");
     let pen = bin()
-        .args(["eval", short_study(&d2, "zeta_growth_max = 0.0").to_str().unwrap(), "--params", ARCHIVE_BEST])
+        .args([
+            "eval",
+            short_study(&d2, "zeta_growth_max = 0.0").to_str().unwrap(),
+            "--params",
+            ARCHIVE_BEST,
+        ])
         .output()
         .unwrap();
     assert!(pen.status.success());
@@ -154,7 +181,10 @@ fn eval_prints_one_json_object_even_when_penalised() {
     assert!(p["reason"].as_str().unwrap().contains("penalised"));
     // Outside the space: refused, naming the parameter.
     let bad = ARCHIVE_BEST.replace("7.107283546801352", "99.0");
-    let out = bin().args(["eval", short_study(&d, "").to_str().unwrap(), "--params", &bad]).output().unwrap();
+    let out = bin()
+        .args(["eval", short_study(&d, "").to_str().unwrap(), "--params", &bad])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("alpha = 99.0 is outside"));
 }
@@ -164,25 +194,61 @@ fn import_export_and_plots() {
     let d = tmpdir("import");
     let study = short_study(&d, "");
     let url = format!("journal:{}", d.join("j.log").display());
-    let archive = repo().join("../shared/data/companion/data/optuna_trials/nussbaum_plus_optuna_20260409_trials.csv");
-    let out = bin().args(["import", study.to_str().unwrap(), "--storage", &url, "--archive", archive.to_str().unwrap()]).output().unwrap();
+    let archive = repo().join(
+        "../shared/data/companion/data/optuna_trials/nussbaum_plus_optuna_20260409_trials.csv",
+    );
+    let out = bin()
+        .args([
+            "import",
+            study.to_str().unwrap(),
+            "--storage",
+            &url,
+            "--archive",
+            archive.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let j = Journal::open(&url).unwrap();
     let sid = j.study_by_name("stage-a").unwrap().id;
     let ts = j.study_trials(sid);
     assert_eq!(ts.len(), 24);
-    assert!(ts.iter().all(|t| t.state == State::Complete && t.user_attrs["source"].as_str() == Some("hardware")));
+    assert!(
+        ts.iter()
+            .all(|t| t.state == State::Complete
+                && t.user_attrs["source"].as_str() == Some("hardware"))
+    );
     let t22 = ts.iter().find(|t| t.user_attrs["archive_trial"].as_i64() == Some(22)).unwrap();
     assert_eq!(t22.value(), Some(7.128991840856126));
     assert_eq!(t22.user_attrs["mae_deg"].as_f64(), Some(1.292056730560464));
     // The best archived trial exports as a config that npid sim loads, with its parameters.
     let cfg_path = d.join("best.toml");
-    let out = bin().args(["export", study.to_str().unwrap(), "--storage", &url, "--out", cfg_path.to_str().unwrap()]).output().unwrap();
+    let out = bin()
+        .args([
+            "export",
+            study.to_str().unwrap(),
+            "--storage",
+            &url,
+            "--out",
+            cfg_path.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let cfg = npid::config::Config::load(&cfg_path).unwrap();
     assert_eq!(cfg.npid.alpha, 7.107283546801352);
     assert_eq!(cfg.npid.zeta_soft, 0.9619387395137518);
-    let out = bin().args(["plot", study.to_str().unwrap(), "--storage", &url, "--out", d.join("plots").to_str().unwrap()]).output().unwrap();
+    let out = bin()
+        .args([
+            "plot",
+            study.to_str().unwrap(),
+            "--storage",
+            &url,
+            "--out",
+            d.join("plots").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     for f in ["history.png", "history.svg", "params.png", "params.svg"] {
         let b = std::fs::read(d.join("plots").join(f)).unwrap();
@@ -190,11 +256,22 @@ fn import_export_and_plots() {
     }
     assert!(std::fs::read(d.join("plots/history.png")).unwrap().starts_with(b"\x89PNG"));
     // A space that excludes archived values refuses the import and stores nothing.
-    let narrow = std::fs::read_to_string(&study).unwrap().replace("high = 11.825151877782815", "high = 9.0");
+    let narrow =
+        std::fs::read_to_string(&study).unwrap().replace("high = 11.825151877782815", "high = 9.0");
     let np = d.join("narrow.toml");
     std::fs::write(&np, narrow).unwrap();
     let url2 = format!("journal:{}", d.join("j2.log").display());
-    let out = bin().args(["import", np.to_str().unwrap(), "--storage", &url2, "--archive", archive.to_str().unwrap()]).output().unwrap();
+    let out = bin()
+        .args([
+            "import",
+            np.to_str().unwrap(),
+            "--storage",
+            &url2,
+            "--archive",
+            archive.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("alpha") && err.contains("outside the study's space"), "{err}");

@@ -21,7 +21,11 @@ const STUDY: &str = r#"{"op_code":0,"worker_id":"w","study_name":"s","directions
 #[test]
 fn torn_last_line_is_ignored_until_completed() {
     let p = tmp("torn");
-    std::fs::write(&p, format!("{STUDY}\n{{\"op_code\":4,\"worker_id\":\"w\",\"study_id\":0,\"datetime_st")).unwrap();
+    std::fs::write(
+        &p,
+        format!("{STUDY}\n{{\"op_code\":4,\"worker_id\":\"w\",\"study_id\":0,\"datetime_st"),
+    )
+    .unwrap();
     let mut j = Journal::open(&format!("journal:{}", p.display())).unwrap();
     assert_eq!(j.study_by_name("s").map(|s| s.id), Some(0));
     assert_eq!(j.trials.len(), 0);

@@ -14,13 +14,18 @@ fn space() -> Vec<(String, Distribution)> {
     vec![
         ("f".into(), Distribution::Float { low: -2.0, high: 3.0, log: false, step: None }),
         ("flog".into(), Distribution::Float { low: 1e-3, high: 10.0, log: true, step: None }),
-        ("fstep".into(), Distribution::Float { low: 0.0, high: 1.0, log: false, step: Some(0.125) }),
+        (
+            "fstep".into(),
+            Distribution::Float { low: 0.0, high: 1.0, log: false, step: Some(0.125) },
+        ),
         ("i".into(), Distribution::Int { low: -3, high: 7, log: false, step: 1 }),
         ("ilog".into(), Distribution::Int { low: 1, high: 64, log: true, step: 1 }),
         ("istep".into(), Distribution::Int { low: 2, high: 20, log: false, step: 3 }),
         (
             "c".into(),
-            Distribution::Categorical { choices: vec![Value::str("a"), Value::Int(2), Value::Bool(true)] },
+            Distribution::Categorical {
+                choices: vec![Value::str("a"), Value::Int(2), Value::Bool(true)],
+            },
         ),
     ]
 }
@@ -166,7 +171,9 @@ fn constant_liar_moves_the_next_suggestion_away_from_running_trials() {
 /// Serial optimisation of a smooth 4-D bowl; best value after `n` trials.
 fn best_after(s: Sampler, seed: u64, n: u64) -> f64 {
     let sp: Vec<(String, Distribution)> = (0..4)
-        .map(|i| (format!("x{i}"), Distribution::Float { low: -1.0, high: 1.0, log: false, step: None }))
+        .map(|i| {
+            (format!("x{i}"), Distribution::Float { low: -1.0, high: 1.0, log: false, step: None })
+        })
         .collect();
     let mut h: Vec<Observed> = Vec::new();
     let mut best = f64::INFINITY;

@@ -24,7 +24,16 @@ fn shipped_studies_load_with_their_spaces() {
     let names: Vec<&str> = a.space.iter().map(|p| p.name.as_str()).collect();
     assert_eq!(
         names,
-        ["alpha", "gamma_adapt", "gamma_link", "k_delta", "max_control", "sigma_mod", "zeta_leak", "zeta_soft"]
+        [
+            "alpha",
+            "gamma_adapt",
+            "gamma_link",
+            "k_delta",
+            "max_control",
+            "sigma_mod",
+            "zeta_leak",
+            "zeta_soft"
+        ]
     );
     assert!(a.space.iter().all(|p| p.inferred && p.key.0 == "npid"));
     assert_eq!(a.protocol.duration, 60.0);
@@ -56,19 +65,31 @@ fn trial_config_sets_exactly_the_tuned_keys() {
 
 #[test]
 fn unknown_keys_are_refused() {
-    let e = parse(&format!("{HEAD}bogus = 1\n[space.alpha]\ntype = \"float\"\nlow = 7.0\nhigh = 8.0\n")).unwrap_err();
+    let e = parse(&format!(
+        "{HEAD}bogus = 1\n[space.alpha]\ntype = \"float\"\nlow = 7.0\nhigh = 8.0\n"
+    ))
+    .unwrap_err();
     assert!(e.contains("bogus"), "{e}");
-    let e = parse(&format!("{HEAD}[space.alpha]\ntype = \"float\"\nlow = 7.0\nhigh = 8.0\nlgo = true\n")).unwrap_err();
+    let e = parse(&format!(
+        "{HEAD}[space.alpha]\ntype = \"float\"\nlow = 7.0\nhigh = 8.0\nlgo = true\n"
+    ))
+    .unwrap_err();
     assert!(e.contains("lgo"), "{e}");
 }
 
 #[test]
 fn bad_bounds_name_the_key() {
-    let e = parse(&format!("{HEAD}[space.alpha]\ntype = \"float\"\nlow = 9.0\nhigh = 8.0\n")).unwrap_err();
+    let e = parse(&format!("{HEAD}[space.alpha]\ntype = \"float\"\nlow = 9.0\nhigh = 8.0\n"))
+        .unwrap_err();
     assert!(e.contains("alpha") && e.contains("low = 9 > high = 8"), "{e}");
-    let e = parse(&format!("{HEAD}[space.zeta_leak]\ntype = \"float\"\nlow = 0.0\nhigh = 0.1\nlog = true\n")).unwrap_err();
+    let e = parse(&format!(
+        "{HEAD}[space.zeta_leak]\ntype = \"float\"\nlow = 0.0\nhigh = 0.1\nlog = true\n"
+    ))
+    .unwrap_err();
     assert!(e.contains("zeta_leak") && e.contains("log"), "{e}");
-    let e = parse(&format!("{HEAD}[space.rbf_nodes]\ntype = \"int\"\nlow = 3\nhigh = 12\nstep = 2\n")).unwrap_err();
+    let e =
+        parse(&format!("{HEAD}[space.rbf_nodes]\ntype = \"int\"\nlow = 3\nhigh = 12\nstep = 2\n"))
+            .unwrap_err();
     assert!(e.contains("rbf_nodes") && e.contains("multiple"), "{e}");
 }
 
@@ -76,10 +97,12 @@ fn bad_bounds_name_the_key() {
 fn empty_space_and_unplaceable_names_are_refused() {
     let e = parse(HEAD).unwrap_err();
     assert!(e.contains("space") && e.contains("empty"), "{e}");
-    let e = parse(&format!("{HEAD}[space.nonsense]\ntype = \"float\"\nlow = 0.0\nhigh = 1.0\n")).unwrap_err();
+    let e = parse(&format!("{HEAD}[space.nonsense]\ntype = \"float\"\nlow = 0.0\nhigh = 1.0\n"))
+        .unwrap_err();
     assert!(e.contains("nonsense") && e.contains("SECTION.KEY"), "{e}");
     // A value the controller config refuses (gamma_link must be > 0) is caught at load time.
-    let e = parse(&format!("{HEAD}[space.gamma_link]\ntype = \"float\"\nlow = -1.0\nhigh = 1.0\n")).unwrap_err();
+    let e = parse(&format!("{HEAD}[space.gamma_link]\ntype = \"float\"\nlow = -1.0\nhigh = 1.0\n"))
+        .unwrap_err();
     assert!(e.contains("gamma_link"), "{e}");
 }
 
