@@ -7,9 +7,12 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use std::collections::BTreeMap;
+
 use crate::journal::{Journal, StorageError, Trial};
 use crate::pyjson::Value;
 use crate::sampler::{trial_rng, Observed, State};
+use crate::space::Distribution;
 use crate::study::Study;
 use crate::twin::{metric_attrs, Twin};
 
@@ -42,15 +45,47 @@ pub struct Summary {
     pub best: Option<(u64, f64)>,
 }
 
-/// The sampler's view of stored trials: parameters of our space only.
-pub fn observed(trials: &[&Trial]) -> Vec<Observed> {
+/// Optuna's TPESampler stores a RUNNING trial's jointly sampled parameters (external values, as
+/// JSON split into chunks) under these system attributes before the objective suggests them.
+const RELATIVE_PARAMS_KEY: &str = "tpe:relative_params";
+
+/// The sampler's view of stored trials. For a RUNNING trial, parameters a Python TPE worker has
+/// sampled but not yet suggested count too (what Optuna's constant liar does), converted with
+/// the study's distributions.
+pub fn observed(trials: &[&Trial], space: &[(String, Distribution)]) -> Vec<Observed> {
     trials
         .iter()
-        .map(|t| Observed {
-            number: t.number,
-            state: t.state,
-            value: if t.state == State::Complete { t.value() } else { None },
-            params: t.params.iter().map(|(k, (v, _))| (k.clone(), *v)).collect(),
+        .map(|t| {
+            let mut params: BTreeMap<String, f64> = BTreeMap::new();
+            if t.state == State::Running {
+                let mut chunks = String::new();
+                let mut i = 0;
+                while let Some(c) = t
+                    .system_attrs
+                    .get(&format!("{RELATIVE_PARAMS_KEY}:{i}"))
+                    .and_then(Value::as_str)
+                {
+                    chunks.push_str(c);
+                    i += 1;
+                }
+                // A malformed value is ignored, as Optuna ignores it.
+                if let Ok(Value::Object(kv)) = crate::pyjson::parse(&chunks) {
+                    for (name, ext) in kv {
+                        if let Some((_, d)) = space.iter().find(|(n, _)| *n == name) {
+                            if let Some(x) = d.to_internal(&ext) {
+                                params.insert(name, x);
+                            }
+                        }
+                    }
+                }
+            }
+            params.extend(t.params.iter().map(|(k, (v, _))| (k.clone(), *v)));
+            Observed {
+                number: t.number,
+                state: t.state,
+                value: if t.state == State::Complete { t.value() } else { None },
+                params,
+            }
         })
         .collect()
 }
@@ -166,7 +201,7 @@ pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, St
                         vec![(OWNER_ATTR.into(), Value::str(owner.clone()))],
                     )
                     .map_err(|e| e.to_string())?;
-                let hist = observed(&j.study_trials(study_id));
+                let hist = observed(&j.study_trials(study_id), &space);
                 let ts = Instant::now();
                 let mut rng = trial_rng(opt.seed, number);
                 let x = study.sampler.sample(&space, &hist, number, &mut rng);
@@ -253,4 +288,46 @@ pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, St
         sample_s: sample_ns.load(Ordering::Relaxed) as f64 * 1e-9,
         best: best(&j.study_trials(study_id)),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pyjson::Map;
+
+    fn running(system_attrs: Map) -> Trial {
+        Trial {
+            id: 0,
+            study_id: 0,
+            number: 3,
+            state: State::Running,
+            params: BTreeMap::new(),
+            values: None,
+            user_attrs: Map::new(),
+            system_attrs,
+            datetime_start: None,
+            datetime_complete: None,
+        }
+    }
+
+    #[test]
+    fn running_python_trials_count_with_their_relative_params() {
+        let space = vec![
+            ("x".to_string(), Distribution::Float { low: 0.0, high: 1.0, log: false, step: None }),
+            ("n".to_string(), Distribution::Int { low: 1, high: 9, log: false, step: 1 }),
+        ];
+        // Split into chunks as Optuna does for long values.
+        let mut attrs = Map::new();
+        attrs.insert(format!("{RELATIVE_PARAMS_KEY}:0"), Value::str(r#"{"x": 0.2"#));
+        attrs.insert(format!("{RELATIVE_PARAMS_KEY}:1"), Value::str(r#"5, "n": 4, "other": 1}"#));
+        let t = running(attrs);
+        let o = observed(&[&t], &space);
+        assert_eq!(o[0].params.get("x"), Some(&0.25));
+        assert_eq!(o[0].params.get("n"), Some(&4.0));
+        assert_eq!(o[0].params.len(), 2, "parameters outside our space are left out");
+        // Garbage is ignored, not an error.
+        let mut bad = Map::new();
+        bad.insert(format!("{RELATIVE_PARAMS_KEY}:0"), Value::str("{\"x\": "));
+        assert!(observed(&[&running(bad)], &space)[0].params.is_empty());
+    }
 }
