@@ -277,8 +277,20 @@ fn split<'a>(trials: &[&'a Observed], n_below: usize) -> (Vec<&'a Observed>, Vec
 /// One dimension of the Parzen mixture: a kernel per observation plus the prior (last).
 #[derive(Debug, Clone)]
 enum Kernels {
-    Numeric { mu: Vec<f64>, sigma: Vec<f64>, low: f64, high: f64, log: bool, step: f64 },
-    Categorical { weights: Vec<Vec<f64>> },
+    Numeric {
+        mu: Vec<f64>,
+        sigma: Vec<f64>,
+        /// ln of each kernel's mass inside the range (its truncation normaliser), computed once:
+        /// it does not depend on the point, and it is most of the cost of a density.
+        log_norm: Vec<f64>,
+        low: f64,
+        high: f64,
+        log: bool,
+        step: f64,
+    },
+    Categorical {
+        weights: Vec<Vec<f64>>,
+    },
 }
 
 /// A mixture of product distributions (Optuna's _ParzenEstimator, multivariate form).
@@ -322,7 +334,7 @@ impl Parzen {
             .iter()
             .map(|d| match d {
                 Kernels::Categorical { weights } => pick(&weights[k], rng.random()) as f64,
-                Kernels::Numeric { mu, sigma, low, high, log, step } => {
+                Kernels::Numeric { mu, sigma, low, high, log, step, .. } => {
                     let (al, ah) = adapted_bounds(*low, *high, *log, *step);
                     let (m, s) = (mu[k], sigma[k]);
                     let z = truncnorm::ppf(rng.random(), (al - m) / s, (ah - m) / s);
@@ -343,11 +355,11 @@ impl Parzen {
                         *acc += weights[k][xi as usize].ln();
                     }
                 }
-                Kernels::Numeric { mu, sigma, low, high, log, step } => {
+                Kernels::Numeric { mu, sigma, log_norm, low, high, log, step } => {
                     let (al, ah) = adapted_bounds(*low, *high, *log, *step);
                     for (k, acc) in per_kernel.iter_mut().enumerate() {
                         let (m, s) = (mu[k], sigma[k]);
-                        let norm = truncnorm::log_gauss_mass((al - m) / s, (ah - m) / s);
+                        let norm = log_norm[k];
                         *acc += if *step > 0.0 {
                             // Discrete: the kernel's mass on the grid cell around x.
                             let (l, r) = (xi - step / 2.0, xi + step / 2.0);
@@ -437,7 +449,12 @@ fn numeric_kernels(col: &[f64], d: &Distribution) -> Kernels {
     }
     mu.push(0.5 * (lo + hi));
     sigma.push(range);
-    Kernels::Numeric { mu, sigma, low, high, log, step }
+    let log_norm = mu
+        .iter()
+        .zip(&sigma)
+        .map(|(m, s)| truncnorm::log_gauss_mass((lo - m) / s, (hi - m) / s))
+        .collect();
+    Kernels::Numeric { mu, sigma, log_norm, low, high, log, step }
 }
 
 /// The standard normal truncated to [a, b]: log mass and quantile, accurate in the tails (the
