@@ -121,6 +121,16 @@ fn pid_alive(pid: i32) -> bool {
 pub fn open_study(j: &mut Journal, study: &Study, name: &str) -> Result<i64, StorageError> {
     let w = j.worker_id(0);
     let existed = j.study_by_name(name).is_some();
+    if let Some(st) = j.study_by_name(name) {
+        // J is minimised: continuing a study created to maximise would rank trials backwards.
+        if st.directions != [crate::journal::MINIMIZE] {
+            return Err(StorageError::Other(format!(
+                "study {name:?} in {} has directions {:?} (Optuna: 1 = minimize, 2 = maximize);                  npid-tuner only continues single-objective minimisation studies",
+                j.describe(),
+                st.directions
+            )));
+        }
+    }
     let id = j.create_study(name, &w)?;
     if !existed {
         j.set_study_user_attr(id, &w, "npid_tuner:format", Value::Int(FORMAT_VERSION))?;

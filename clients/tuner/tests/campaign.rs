@@ -278,3 +278,17 @@ fn import_export_and_plots() {
     let j2 = Journal::open(&url2).unwrap();
     assert!(j2.trials.is_empty());
 }
+
+#[test]
+fn a_study_that_maximises_is_not_continued() {
+    let d = tmpdir("maximise");
+    let st = Study::load(&short_study(&d, "")).unwrap();
+    let p = d.join("j.log");
+    std::fs::write(
+        &p,
+        "{\"op_code\":0,\"worker_id\":\"w\",\"study_name\":\"stage-a\",\"directions\":[2]}\n",
+    )
+    .unwrap();
+    let e = runner::run(&st, &format!("journal:{}", p.display()), &opts(1, 1, 1)).unwrap_err();
+    assert!(e.contains("directions [2]") && e.contains("minimisation"), "{e}");
+}
