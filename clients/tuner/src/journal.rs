@@ -746,7 +746,7 @@ impl Journal {
 
 /// Optuna's check_distribution_compatibility: same kind; categoricals need the same choices;
 /// numeric bounds may differ.
-fn compatible(a: &Distribution, b: &Distribution) -> bool {
+pub fn compatible(a: &Distribution, b: &Distribution) -> bool {
     match (a, b) {
         (Distribution::Float { log: la, .. }, Distribution::Float { log: lb, .. }) => la == lb,
         (Distribution::Int { log: la, .. }, Distribution::Int { log: lb, .. }) => la == lb,

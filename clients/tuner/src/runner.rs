@@ -132,6 +132,23 @@ pub fn open_study(j: &mut Journal, study: &Study, name: &str) -> Result<i64, Sto
         }
     }
     let id = j.create_study(name, &w)?;
+    // Optuna (and our replay) drop a parameter record whose distribution is incompatible with
+    // the study's first use of that name: refuse up front rather than store trials without
+    // their parameters.
+    for p in &study.space {
+        let first =
+            j.study_trials(id).iter().find_map(|t| t.params.get(&p.name).map(|x| x.1.clone()));
+        if let Some(prev) = first {
+            if !crate::journal::compatible(&prev, &p.dist) {
+                return Err(StorageError::Other(format!(
+                    "study {name:?}: parameter {} is stored as {} but the study file has {};                      Optuna would refuse the new records",
+                    p.name,
+                    prev.to_json(),
+                    p.dist.to_json()
+                )));
+            }
+        }
+    }
     if !existed {
         j.set_study_user_attr(id, &w, "npid_tuner:format", Value::Int(FORMAT_VERSION))?;
         j.set_study_user_attr(id, &w, "npid_tuner:study_file", Value::str(study.file.clone()))?;

@@ -292,3 +292,29 @@ fn a_study_that_maximises_is_not_continued() {
     let e = runner::run(&st, &format!("journal:{}", p.display()), &opts(1, 1, 1)).unwrap_err();
     assert!(e.contains("directions [2]") && e.contains("minimisation"), "{e}");
 }
+
+#[test]
+fn an_incompatible_stored_distribution_is_refused() {
+    let d = tmpdir("incompatible");
+    let st = Study::load(&short_study(&d, "")).unwrap();
+    let url = format!("journal:{}", d.join("j.log").display());
+    let mut j = Journal::open(&url).unwrap();
+    let w = j.worker_id(0);
+    let sid = j.create_study("stage-a", &w).unwrap();
+    // alpha stored on a log scale by someone else.
+    let log_alpha =
+        tuner::space::Distribution::Float { low: 6.0, high: 12.0, log: true, step: None };
+    j.create_finished_trial(
+        sid,
+        &w,
+        State::Complete,
+        Some(3.0),
+        &[("alpha".into(), 7.0, log_alpha)],
+        vec![],
+        vec![],
+    )
+    .unwrap();
+    drop(j);
+    let e = runner::run(&st, &url, &opts(1, 1, 1)).unwrap_err();
+    assert!(e.contains("alpha") && e.contains("\"log\": true"), "{e}");
+}
