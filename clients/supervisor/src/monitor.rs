@@ -208,10 +208,9 @@ impl JointMonitor {
             && s.t_run_s.is_finite()
             && s.t_run_s <= 1.5 * th.period_s
             && s.q_rad.is_finite()
+            && self.run_centre.map(|(r, _)| r) != Some(s.run_id)
         {
-            if self.run_centre.map(|(r, _)| r) != Some(s.run_id) {
-                self.run_centre = Some((s.run_id, s.q_rad));
-            }
+            self.run_centre = Some((s.run_id, s.q_rad));
         }
 
         if running {

@@ -207,31 +207,30 @@ impl Supervisor {
         let mut seen = NodeSeen::Absent;
         let is_daemon = |v: &dyn Fn() -> (String, Option<String>)| {
             let (id, name) = v();
-            &id != own && name.is_some_and(|n| names.iter().any(|x| *x == n))
+            &id != own && name.is_some_and(|n| names.contains(&n))
         };
         let _ = svc.nodes(|state| {
             match &state {
-                NodeState::Alive(v) => {
+                NodeState::Alive(v)
                     if is_daemon(&|| {
                         (
                             format!("{:?}", v.id()),
                             v.details().as_ref().map(|d| d.name().as_str().to_owned()),
                         )
-                    }) {
-                        seen = NodeSeen::Alive;
-                    }
+                    }) =>
+                {
+                    seen = NodeSeen::Alive;
                 }
-                NodeState::Dead(v) => {
+                NodeState::Dead(v)
                     if seen != NodeSeen::Alive
                         && is_daemon(&|| {
                             (
                                 format!("{:?}", v.id()),
                                 v.details().as_ref().map(|d| d.name().as_str().to_owned()),
                             )
-                        })
-                    {
-                        seen = NodeSeen::Dead;
-                    }
+                        }) =>
+                {
+                    seen = NodeSeen::Dead;
                 }
                 _ => {}
             }

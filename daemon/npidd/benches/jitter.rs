@@ -95,7 +95,7 @@ fn run_rt(a: &Args, n: u64) -> (CycleStats, thread::Applied, u64) {
             });
             let cycle_ns = period.now().saturating_sub(tick.woke);
             rec.record(CycleSample::from_tick(&tick, cycle_ns, 0));
-            if tick.k % publish_every == 0 {
+            if tick.k.is_multiple_of(publish_every) {
                 rec.publish();
             }
             if tick.k + 1 >= n {
@@ -157,7 +157,7 @@ fn main() {
     use common::kv;
     let extra = [
         kv("ring_drops", dropped),
-        kv("policy", &applied.policy),
+        kv("policy", applied.policy),
         kv("priority", applied.priority),
         kv("memory_locked", applied.memory_locked),
         kv(

@@ -971,7 +971,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
             }
             // Not driving: read what the device reports of torque and goals (the idle watch),
             // at about 50 Hz; otherwise the present block only.
-            let watching = !running && !armed && tick.k % self.watch_every == 0;
+            let watching = !running && !armed && tick.k.is_multiple_of(self.watch_every);
             let report =
                 if watching { self.cycle.read_watch().await } else { self.cycle.read().await };
             let t = self.t_run();
