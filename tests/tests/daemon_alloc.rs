@@ -55,7 +55,11 @@ fn the_idle_watch_does_not_allocate() {
     steady_state(false);
 }
 
+/// The allocation counter is one per process: the two tests take turns.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn steady_state(run: bool) {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let scratch = Scratch::new(if run { "alloc" } else { "alloc-idle" });
     let sim = DxlSim::start(&scratch, &[]);
     let text = format!(
