@@ -4,18 +4,21 @@ use std::path::{Path, PathBuf};
 
 use clap::{Parser, Subcommand};
 
+use crate::confirm::{self, ConfirmOptions};
 use crate::journal::{state_name, Journal, Trial};
+use crate::live::LiveTarget;
+use crate::outcome::metric_attrs;
 use crate::pyjson::Value;
-use crate::runner::{self, RunOptions};
+use crate::runner::{self, BackendChoice, RunError, RunOptions};
 use crate::sampler::State;
 use crate::study::Study;
-use crate::twin::{metric_attrs, Twin};
+use crate::twin::Twin;
 
 #[derive(Parser)]
 #[command(
     name = "npid-tuner",
     version,
-    about = "TPE tuning campaigns on the twin, stored in Optuna's journal format"
+    about = "TPE tuning campaigns on the twin and on a live npidd, stored in Optuna's journal format"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -36,6 +39,26 @@ struct StorageArgs {
     study_name: Option<String>,
 }
 
+/// The daemon a live campaign attaches to.
+#[derive(clap::Args)]
+struct LiveArgs {
+    /// npidd's IPC service prefix (as its --ipc-prefix); required with --backend live.
+    #[arg(long)]
+    ipc_prefix: Option<String>,
+    /// The joint's name in the daemon config (default: the only, or first by name, joint).
+    #[arg(long)]
+    joint: Option<String>,
+}
+
+impl LiveArgs {
+    fn target(&self, what: &str) -> Result<LiveTarget, String> {
+        let prefix = self.ipc_prefix.clone().ok_or_else(|| {
+            format!("{what} needs --ipc-prefix NAME (the running npidd's prefix)")
+        })?;
+        Ok(LiveTarget { prefix, joint: self.joint.clone() })
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run (or continue) a campaign.
@@ -43,10 +66,12 @@ enum Command {
         study: PathBuf,
         #[command(flatten)]
         s: StorageArgs,
-        /// twin (virtual time, in-process). The live backend is not implemented yet.
+        /// twin (virtual time, in-process) or live (a running npidd: --ipc-prefix, --joint).
         #[arg(long, default_value = "twin")]
         backend: String,
-        /// Parallel workers; default: all cores.
+        #[command(flatten)]
+        live: LiveArgs,
+        /// Parallel workers; default: all cores (twin), 1 (live).
         #[arg(long)]
         workers: Option<usize>,
         /// More finished trials from this invocation (default: the study's budget.trials).
@@ -59,6 +84,26 @@ enum Command {
         #[arg(long)]
         seed: Option<u64>,
         /// No progress lines.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Twin-first protocol: re-run the top K twin trials of STUDY on a live npidd, store them
+    /// as study `<name>-live` and report twin vs live rank agreement (Spearman).
+    Confirm {
+        study: PathBuf,
+        #[command(flatten)]
+        s: StorageArgs,
+        /// How many of the best COMPLETE twin trials to re-run.
+        #[arg(long)]
+        top: usize,
+        #[command(flatten)]
+        live: LiveArgs,
+        /// Name of the study holding the live re-runs (default: `<study name>-live`).
+        #[arg(long)]
+        live_study: Option<String>,
+        /// Also write the report as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
         #[arg(long)]
         quiet: bool,
     },
@@ -119,13 +164,16 @@ enum Command {
     },
 }
 
+/// Exit codes: 0 done; 2 usage, study or storage error; live backend: 3 a trip aborted the
+/// campaign (the joint was made safe by npidd), 4 the daemon is unreachable or misbehaved,
+/// 5 interrupted by SIGINT/SIGTERM (the run in progress was stopped).
 pub fn main() -> i32 {
     let cli = Cli::parse();
     match dispatch(cli.command) {
         Ok(()) => 0,
         Err(e) => {
             eprintln!("npid-tuner: error: {e}");
-            2
+            e.exit_code()
         }
     }
 }
@@ -166,18 +214,26 @@ fn trial_json(t: &Trial) -> serde_json::Value {
     })
 }
 
-fn dispatch(c: Command) -> Result<(), String> {
+fn dispatch(c: Command) -> Result<(), RunError> {
     match c {
-        Command::Run { study, s, backend, workers, trials, max_trials, seed, quiet } => {
-            if backend != "twin" {
-                return Err(format!(
-                    "--backend {backend}: only twin is implemented (live is not yet)"
-                ));
-            }
+        Command::Run { study, s, backend, live, workers, trials, max_trials, seed, quiet } => {
+            let backend = match backend.as_str() {
+                "twin" => {
+                    if live.ipc_prefix.is_some() || live.joint.is_some() {
+                        return Err("--ipc-prefix/--joint are for --backend live".into());
+                    }
+                    BackendChoice::Twin
+                }
+                "live" => BackendChoice::Live(live.target("--backend live")?),
+                other => return Err(format!("--backend {other}: expected twin or live").into()),
+            };
             let st = load_study(&study)?;
             let name = study_name(Some(&st), &s)?;
-            let workers = workers.unwrap_or_else(|| {
-                std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+            let workers = workers.unwrap_or_else(|| match backend {
+                BackendChoice::Twin => {
+                    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+                }
+                BackendChoice::Live(_) => 1,
             });
             if workers == 0 {
                 return Err("--workers 0: need at least one".into());
@@ -185,6 +241,7 @@ fn dispatch(c: Command) -> Result<(), String> {
             let trials =
                 trials.or(st.trials).ok_or("no --trials and no budget.trials in the study")?;
             let opt = RunOptions {
+                backend,
                 workers,
                 trials,
                 max_trials,
@@ -210,6 +267,22 @@ fn dispatch(c: Command) -> Result<(), String> {
                 Some((n, v)) => println!("best: trial {n}, J = {v}"),
                 None => println!("best: none (no COMPLETE trial)"),
             }
+            Ok(())
+        }
+        Command::Confirm { study, s, top, live, live_study, json, quiet } => {
+            let st = load_study(&study)?;
+            let name = study_name(Some(&st), &s)?;
+            let opt = ConfirmOptions {
+                top,
+                study_name: name,
+                live_study,
+                redis_prefix: s.redis_prefix.clone(),
+                target: live.target("confirm")?,
+                json_out: json,
+                quiet,
+            };
+            let report = confirm::confirm(&st, &s.storage, &opt)?;
+            print!("{}", report.to_text());
             Ok(())
         }
         Command::Best { study, s } => {
@@ -262,15 +335,7 @@ fn dispatch(c: Command) -> Result<(), String> {
                 None => runner::best(&ts).ok_or("no COMPLETE trial yet")?.0,
             };
             let t = ts.iter().find(|t| t.number == number).ok_or(format!("no trial {number}"))?;
-            let internal = st
-                .space
-                .iter()
-                .map(|p| {
-                    t.params.get(&p.name).map(|(v, _)| *v).filter(|v| p.dist.contains(*v)).ok_or(
-                        format!("trial {number}: {} missing or outside the study's space", p.name),
-                    )
-                })
-                .collect::<Result<Vec<f64>, String>>()?;
+            let internal = runner::trial_internal(&st, t)?;
             let cfg = st.config_for(&internal)?;
             let src = t.user_attrs.get("source").and_then(Value::as_str).unwrap_or("unknown");
             let header = format!(
@@ -296,7 +361,7 @@ fn dispatch(c: Command) -> Result<(), String> {
             };
             for (k, _) in obj {
                 if !st.space.iter().any(|p| &p.name == k) {
-                    return Err(format!("--params: {k:?} is not a parameter of the study"));
+                    return Err(format!("--params: {k:?} is not a parameter of the study").into());
                 }
             }
             let internal = st
@@ -342,7 +407,7 @@ fn dispatch(c: Command) -> Result<(), String> {
             let name = study_name(Some(&st), &s)?;
             let mut j =
                 Journal::open_prefixed(&s.storage, &s.redis_prefix).map_err(|e| e.to_string())?;
-            let id = runner::open_study(&mut j, &st, &name).map_err(|e| e.to_string())?;
+            let id = runner::open_study(&mut j, &st, &name)?;
             let (n, skipped) = crate::archive::import(&mut j, &st, id, &archive)?;
             println!("imported {n} hardware trials into {name} ({skipped} already there)");
             Ok(())

@@ -4,7 +4,10 @@
 
 pub mod archive;
 pub mod cli;
+pub mod confirm;
 pub mod journal;
+pub mod live;
+pub mod outcome;
 pub mod plot;
 pub mod pyjson;
 pub mod redis;

@@ -1,6 +1,7 @@
 //! A campaign: workers (threads) that each create a trial in the journal, sample it from the
 //! study's trials as stored (so other processes' trials count too), write its parameters at
-//! once (other workers' constant liar sees them), run it on the twin and store the result.
+//! once (other workers' constant liar sees them), run it on the backend (the twin, or one live
+//! joint: then one worker, on this thread) and store the result.
 
 use std::io::Write as _;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -10,11 +11,14 @@ use std::time::{Duration, Instant};
 use std::collections::BTreeMap;
 
 use crate::journal::{Journal, StorageError, Trial};
+use crate::live::{Evaluation, Live, LiveError, LiveTarget};
+use crate::outcome::metric_attrs;
+use crate::outcome::Outcome;
 use crate::pyjson::Value;
 use crate::sampler::{trial_rng, Observed, State};
 use crate::space::Distribution;
 use crate::study::Study;
-use crate::twin::{metric_attrs, Twin};
+use crate::twin::Twin;
 
 /// The study's format version, stored as a study user attribute.
 pub const FORMAT_VERSION: i64 = 1;
@@ -22,7 +26,99 @@ pub const FORMAT_VERSION: i64 = 1;
 /// dead process left RUNNING).
 pub const OWNER_ATTR: &str = "npid_tuner:owner";
 
+/// Where trials run.
+#[derive(Debug, Clone)]
+pub enum BackendChoice {
+    /// In-process virtual-time twin (`--backend twin`).
+    Twin,
+    /// A running npidd (`--backend live --ipc-prefix NAME [--joint J]`).
+    Live(LiveTarget),
+}
+
+impl BackendChoice {
+    /// The trials' `source` user attribute.
+    pub fn source(&self) -> &'static str {
+        match self {
+            BackendChoice::Twin => "twin",
+            BackendChoice::Live(_) => "live",
+        }
+    }
+}
+
+/// Why a campaign (run or confirm) stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("{0}")]
+    Other(String),
+    #[error(transparent)]
+    Live(#[from] LiveError),
+}
+
+impl From<String> for RunError {
+    fn from(s: String) -> Self {
+        RunError::Other(s)
+    }
+}
+
+impl From<&str> for RunError {
+    fn from(s: &str) -> Self {
+        RunError::Other(s.to_string())
+    }
+}
+
+impl From<StorageError> for RunError {
+    fn from(e: StorageError) -> Self {
+        RunError::Other(e.to_string())
+    }
+}
+
+impl RunError {
+    /// 2 for usage, study and storage errors; the live backend's codes otherwise
+    /// ([`LiveError::exit_code`]).
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            RunError::Other(_) => 2,
+            RunError::Live(e) => e.exit_code(),
+        }
+    }
+}
+
+/// The user attributes stored with a finished trial (both backends, and `confirm`).
+pub fn trial_attrs(source: &str, out: &Outcome) -> Vec<(String, Value)> {
+    let mut attrs = vec![
+        ("source".to_string(), Value::str(source)),
+        ("npid_tuner:format".to_string(), Value::Int(FORMAT_VERSION)),
+    ];
+    if let Some(jv) = out.j {
+        attrs.push(("J".into(), Value::Float(jv)));
+    }
+    if let Some(r) = &out.reason {
+        attrs.push(("reason".into(), Value::str(r.clone())));
+    }
+    if let Some(m) = &out.metrics {
+        attrs.extend(metric_attrs(m));
+    }
+    attrs.extend(out.attrs.iter().cloned());
+    attrs
+}
+
+/// A stored trial's internal values in the study's space order; an error names a parameter
+/// that is missing or outside the study's space.
+pub fn trial_internal(study: &Study, t: &Trial) -> Result<Vec<f64>, String> {
+    study
+        .space
+        .iter()
+        .map(|p| {
+            t.params.get(&p.name).map(|(v, _)| *v).filter(|v| p.dist.contains(*v)).ok_or(format!(
+                "trial {}: {} missing or outside the study's space",
+                t.number, p.name
+            ))
+        })
+        .collect()
+}
+
 pub struct RunOptions {
+    pub backend: BackendChoice,
     pub workers: usize,
     /// More finished trials from this invocation (Optuna's n_trials).
     pub trials: usize,
@@ -99,7 +195,7 @@ pub fn best(trials: &[&Trial]) -> Option<(u64, f64)> {
         .min_by(|a, b| a.1.total_cmp(&b.1))
 }
 
-fn host_pid() -> String {
+pub fn host_pid() -> String {
     let mut buf = [0u8; 256];
     // SAFETY: the buffer is valid for its length; gethostname NUL-terminates within it.
     let host = if unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) } == 0 {
@@ -180,10 +276,30 @@ pub fn open_study(j: &mut Journal, study: &Study, name: &str) -> Result<i64, Sto
 }
 
 /// Runs the campaign; returns when `trials` more trials finished or the cap is reached.
-pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, String> {
-    let mut j = Journal::open_prefixed(storage, &opt.redis_prefix).map_err(|e| e.to_string())?;
-    let study_id = open_study(&mut j, study, &opt.study_name).map_err(|e| e.to_string())?;
-    let twin = Twin::new(study)?;
+pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, RunError> {
+    // Attach first: a daemon that is absent, tripped or cannot take the study's parameters
+    // stops the campaign before anything is written.
+    let mut live = match &opt.backend {
+        BackendChoice::Twin => None,
+        BackendChoice::Live(t) => {
+            if opt.workers != 1 {
+                return Err(format!(
+                    "--workers {}: the live backend runs one trial at a time on one joint",
+                    opt.workers
+                )
+                .into());
+            }
+            Some(Live::attach(t, study)?)
+        }
+    };
+    let mut j = Journal::open_prefixed(storage, &opt.redis_prefix)?;
+    let study_id = open_study(&mut j, study, &opt.study_name)?;
+    let twin = match live {
+        None => Some(Twin::new(study)?),
+        Some(_) => None,
+    };
+    let source = opt.backend.source();
+    let live_mode = live.is_some();
     let owner = host_pid();
     let journal = Mutex::new(j);
     let started_count = AtomicUsize::new(0);
@@ -191,13 +307,13 @@ pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, St
     let complete = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
     let sample_ns = AtomicUsize::new(0);
-    let error: Mutex<Option<String>> = Mutex::new(None);
+    let error: Mutex<Option<RunError>> = Mutex::new(None);
     let t0 = Instant::now();
     let space = study.distributions();
     let last_print = Mutex::new(Instant::now() - Duration::from_secs(10));
     let workers = opt.workers.max(1).min(opt.trials.max(1));
 
-    let worker = |k: usize| -> Result<(), String> {
+    let worker = |k: usize, eval: &mut dyn FnMut(&[f64]) -> Evaluation| -> Result<(), RunError> {
         let wid = journal.lock().unwrap().worker_id(k);
         loop {
             if stop.load(Ordering::SeqCst) {
@@ -209,7 +325,7 @@ pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, St
             }
             let (tid, number, params) = {
                 let mut j = journal.lock().unwrap();
-                j.sync().map_err(|e| e.to_string())?;
+                j.sync()?;
                 if let Some(m) = opt.max_trials {
                     let ts = j.study_trials(study_id);
                     let used = ts
@@ -238,20 +354,11 @@ pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, St
                 j.set_params(tid, &wid, &params).map_err(|e| e.to_string())?;
                 (tid, number, x)
             };
-            let out = twin.evaluate(study, &params);
-            let mut attrs = vec![
-                ("source".to_string(), Value::str("twin")),
-                ("npid_tuner:format".to_string(), Value::Int(FORMAT_VERSION)),
-            ];
-            if let Some(jv) = out.j {
-                attrs.push(("J".into(), Value::Float(jv)));
+            if live_mode && !opt.quiet {
+                eprintln!("trial #{number}: running live");
             }
-            if let Some(r) = &out.reason {
-                attrs.push(("reason".into(), Value::str(r.clone())));
-            }
-            if let Some(m) = &out.metrics {
-                attrs.extend(metric_attrs(m));
-            }
+            let Evaluation { outcome: out, abort } = eval(&params);
+            let attrs = trial_attrs(source, &out);
             {
                 let mut j = journal.lock().unwrap();
                 j.finish(tid, &wid, attrs, vec![], out.state, out.value)
@@ -281,27 +388,42 @@ pub fn run(study: &Study, storage: &str, opt: &RunOptions) -> Result<Summary, St
                 }
                 let _ = tid;
             }
+            if let Some(e) = abort {
+                stop.store(true, Ordering::SeqCst);
+                return Err(e.into());
+            }
         }
     };
 
-    std::thread::scope(|s| {
-        let handles: Vec<_> = (0..workers)
-            .map(|k| {
-                let w = &worker;
-                let stop = &stop;
-                let error = &error;
-                s.spawn(move || {
-                    if let Err(e) = w(k) {
-                        stop.store(true, Ordering::SeqCst);
-                        error.lock().unwrap().get_or_insert(e);
-                    }
-                })
-            })
-            .collect();
-        for h in handles {
-            let _ = h.join();
+    if let Some(l) = live.as_mut() {
+        // iceoryx2 ports are not Send: the one live worker runs on this thread.
+        if let Err(e) = worker(0, &mut |x: &[f64]| l.evaluate(study, x)) {
+            error.lock().unwrap().get_or_insert(e);
         }
-    });
+    } else if let Some(twin) = &twin {
+        std::thread::scope(|s| {
+            let handles: Vec<_> = (0..workers)
+                .map(|k| {
+                    let w = &worker;
+                    let stop = &stop;
+                    let error = &error;
+                    s.spawn(move || {
+                        let mut eval = |x: &[f64]| Evaluation {
+                            outcome: twin.evaluate(study, x),
+                            abort: None,
+                        };
+                        if let Err(e) = w(k, &mut eval) {
+                            stop.store(true, Ordering::SeqCst);
+                            error.lock().unwrap().get_or_insert(e);
+                        }
+                    })
+                })
+                .collect();
+            for h in handles {
+                let _ = h.join();
+            }
+        });
+    }
     if let Some(e) = error.into_inner().unwrap() {
         return Err(e);
     }

@@ -7,7 +7,8 @@
 //! seed = 1                              # sampler seed (--seed overrides)
 //! [sampler]   kind = "tpe" | "random", n_startup_trials, n_ei_candidates, multivariate, constant_liar
 //! [budget]    trials = 79               # default for --trials
-//! [protocol]  duration = 60.0, plant_seed = 1, initial_deg, plant = "path", [protocol.reference]
+//! [protocol]  duration = 60.0, plant_seed = 1, initial_deg, plant = "path", cooldown = 5.0,
+//!             [protocol.reference]
 //! [objective] r_u_min, zeta_abs_max, zeta_growth_max, tail_p95_max_deg (npid::metrics::Tuner)
 //! [space.NAME] type = "float" | "int" | "categorical", low, high, log, step, choices, key, inferred
 //! ```
@@ -84,6 +85,7 @@ struct RawProtocol {
     plant_seed: Option<u64>,
     initial_deg: Option<f64>,
     plant: Option<PathBuf>,
+    cooldown: Option<f64>,
     reference: Option<toml::Table>,
 }
 
@@ -125,12 +127,18 @@ pub struct Param {
     pub inferred: bool,
 }
 
+/// Default live cool-down between runs (s).
+pub const DEFAULT_COOLDOWN_S: f64 = 5.0;
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Protocol {
     pub duration: f64,
     pub plant_seed: u64,
     pub initial_deg: f64,
     pub plant: Option<PathBuf>,
+    /// Live backend: pause (s) after each run before the next StartRun, so the joint (motor
+    /// temperature, the mechanism) settles; the twin ignores it.
+    pub cooldown: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -409,7 +417,14 @@ impl Study {
             // As `npid sim`: 4 deg below the centre, so the pre-centring does some work.
             initial_deg: p.initial_deg.unwrap_or(base.startup.start_center_deg - 4.0),
             plant: p.plant.as_ref().map(|pp| dir.join(pp)),
+            cooldown: p.cooldown.unwrap_or(DEFAULT_COOLDOWN_S),
         };
+        if !(protocol.cooldown.is_finite() && protocol.cooldown >= 0.0) {
+            return Err(key_err(
+                "protocol.cooldown",
+                format!("{}: must be finite and >= 0 (seconds)", protocol.cooldown),
+            ));
+        }
         let study = Study {
             file: f(),
             name: raw.name.unwrap_or_else(|| stem.to_string()),
