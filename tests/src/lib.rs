@@ -91,12 +91,17 @@ pub struct DxlSim {
 
 impl DxlSim {
     pub fn start(scratch: &Scratch, extra: &[&str]) -> DxlSim {
+        DxlSim::start_with_bus(scratch, &repo("config/sim/wrist.toml"), extra)
+    }
+
+    /// As [`DxlSim::start`] with another bus description (e.g. a device on another plant).
+    pub fn start_with_bus(scratch: &Scratch, bus: &Path, extra: &[&str]) -> DxlSim {
         let link = scratch.path("ttyDXL");
         let mut child = Command::new(bin("dxl-sim"))
             .arg("--link")
             .arg(&link)
             .arg("--config")
-            .arg(repo("config/sim/wrist.toml"))
+            .arg(bus)
             .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())

@@ -38,6 +38,7 @@ fn short_study(dir: &Path, zeta_growth_line: &str) -> PathBuf {
 
 fn opts(trials: usize, workers: usize, seed: u64) -> RunOptions {
     RunOptions {
+        backend: tuner::runner::BackendChoice::Twin,
         workers,
         trials,
         max_trials: None,
@@ -289,7 +290,9 @@ fn a_study_that_maximises_is_not_continued() {
         "{\"op_code\":0,\"worker_id\":\"w\",\"study_name\":\"stage-a\",\"directions\":[2]}\n",
     )
     .unwrap();
-    let e = runner::run(&st, &format!("journal:{}", p.display()), &opts(1, 1, 1)).unwrap_err();
+    let e = runner::run(&st, &format!("journal:{}", p.display()), &opts(1, 1, 1))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("directions [2]") && e.contains("minimisation"), "{e}");
 }
 
@@ -315,6 +318,6 @@ fn an_incompatible_stored_distribution_is_refused() {
     )
     .unwrap();
     drop(j);
-    let e = runner::run(&st, &url, &opts(1, 1, 1)).unwrap_err();
+    let e = runner::run(&st, &url, &opts(1, 1, 1)).unwrap_err().to_string();
     assert!(e.contains("alpha") && e.contains("\"log\": true"), "{e}");
 }
