@@ -84,16 +84,21 @@ pub enum LiveError {
         "interrupted by signal {0}: the run in progress was stopped (Stop), the trial marked FAIL"
     )]
     Interrupted(i32),
+    #[error(
+        "run {run_id} ended at t = {t:.3} s of its {duration} s without a trip: stopped by another client (npidctl stop, the supervisor); the campaign stops with it"
+    )]
+    StoppedElsewhere { run_id: u64, t: f64, duration: f64 },
 }
 
 impl LiveError {
     /// The process exit code: 3 a trip aborted the campaign, 4 the daemon is unreachable or
-    /// misbehaved, 5 interrupted by a signal, 2 anything else (a study the daemon cannot run).
+    /// misbehaved, 5 interrupted (a signal, or a Stop from another client), 2 anything else
+    /// (a study the daemon cannot run).
     pub fn exit_code(&self) -> i32 {
         match self {
             LiveError::Tripped { .. } => 3,
             LiveError::Attach { .. } | LiveError::Daemon { .. } => 4,
-            LiveError::Interrupted(_) => 5,
+            LiveError::Interrupted(_) | LiveError::StoppedElsewhere { .. } => 5,
             _ => 2,
         }
     }
@@ -533,6 +538,15 @@ impl Live {
             states.iter().map(runlog::state::to_sample).collect();
         let metrics = RunMetrics::compute(&samples, &cfg.metrics_context());
         let tripped = trip.is_some() || stream_trip;
+        // A run that ended early without a trip was stopped by someone (a human or the
+        // supervisor): its metrics cover part of the protocol, and they meant the joint to stop.
+        let t_last = states.last().map_or(0.0, |s| s.t_run_s);
+        // (Tolerance: two of the study's periods plus 0.25 s, should the daemon run slower.)
+        let tol = 2.0 / cfg.run.rate + 0.25;
+        if !tripped && abort.is_none() && t_last + tol < cfg.run.duration {
+            abort =
+                Some(LiveError::StoppedElsewhere { run_id, t: t_last, duration: cfg.run.duration });
+        }
         let trip_text = tripped.then(|| match &trip {
             Some(e) => format!(
                 "{}{}: {}",
@@ -568,5 +582,56 @@ impl Live {
             abort = Some(self.tripped_error(&st, trip.as_ref()));
         }
         Ok(Evaluation { outcome, abort })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn study(extra: &str) -> Study {
+        let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/studies"));
+        let text = format!(
+            "base = \"../trials/plus-optuna-20260409-t00.toml\"\n[protocol]\nduration = 4.0\n{extra}"
+        );
+        Study::from_toml_str(&text, "test.toml", dir, "test").unwrap()
+    }
+
+    #[test]
+    fn the_reference_always_carries_a_finite_duration_and_no_step_for_a_sine() {
+        let st = study("[space.alpha]\ntype = \"float\"\nlow = 7.0\nhigh = 9.0\n");
+        let spec = reference_spec(&st.base).unwrap();
+        assert_eq!(spec.duration_s, 4.0);
+        assert_eq!(spec.shape, ReferenceShape::Sine.raw());
+        assert_eq!((spec.amplitude_deg, spec.frequency_hz), (10.0, 0.05));
+        assert_eq!(spec.step_deg, 0.0);
+        assert!(spec.center_deg.is_nan(), "the daemon refuses a per-run centre");
+        let mut cfg = st.base.clone();
+        for d in [f64::INFINITY, 0.0, -1.0, f64::NAN] {
+            cfg.run.duration = d;
+            assert!(matches!(reference_spec(&cfg), Err(LiveError::Duration(_))), "{d}");
+        }
+        cfg.run.duration = 4.0;
+        cfg.reference.reference_shape = CfgShape::External;
+        assert!(matches!(reference_spec(&cfg), Err(LiveError::Reference(_))));
+    }
+
+    #[test]
+    fn every_study_parameter_needs_a_param_key() {
+        let st = study(
+            "[space.k_delta]\ntype = \"float\"\nlow = 0.09\nhigh = 0.14\n[space.max_control]\ntype = \"float\"\nlow = 0.04\nhigh = 0.08\n",
+        );
+        assert_eq!(param_keys(&st).unwrap(), vec![ParamKey::KDelta, ParamKey::MaxControl]);
+        // rbf_nodes sizes the controller's arrays: not a run-time parameter of the daemon.
+        let st = study("[space.rbf_nodes]\ntype = \"int\"\nlow = 5\nhigh = 11\n");
+        match param_keys(&st) {
+            Err(LiveError::NoParamKey { name, key }) => {
+                assert_eq!((name.as_str(), key.as_str()), ("rbf_nodes", "npid.rbf_nodes"))
+            }
+            other => panic!("{other:?}"),
+        }
+        // An integer travels as its exact float.
+        assert_eq!(wire_value(&st, 0, 7.0).unwrap(), 7.0);
     }
 }

@@ -268,6 +268,13 @@ fn a_parameter_the_daemon_refuses_is_a_failed_trial_with_its_reason() {
     );
     let space = "\n[space.tail_err_thresh_deg]\ntype = \"float\"\nlow = 2.0\nhigh = 3.0\n";
     let st = study(&rig.scratch, "live-refused", Some(space));
+    // A foreign program holds every client slot of the general control service: the tuner's
+    // own service still reaches the daemon (the refusal text below is the daemon's).
+    let mut hog = Vec::new();
+    while let Ok(c) = rig.ipc.client.control_client() {
+        hog.push(c);
+        assert!(hog.len() <= ipc::qos::CONTROL_MAX_CLIENTS, "no client limit");
+    }
     let out = output(&mut rig.run_live(&st, 2), 60 * S);
     assert!(out.status.success(), "refusals end trials, not the campaign: {}", text(&out.stderr));
     let ts = rig.trials("live-refused");
@@ -281,7 +288,8 @@ fn a_parameter_the_daemon_refuses_is_a_failed_trial_with_its_reason() {
             "{r}"
         );
     }
-    // Nothing ran.
+    // Nothing ran (asked on the general service: free it first).
+    drop(hog);
     let s = rig.status();
     assert_eq!((s.run_state(), s.run_id), (Ok(RunState::Idle), 0));
 }
@@ -430,4 +438,73 @@ fn confirm_reruns_the_top_twin_trials_live_and_reports_rank_agreement() {
     assert!(again.status.success(), "{}", text(&again.stderr));
     assert_eq!(rig.trials("twin-first-live").len(), 3);
     assert_eq!(text(&again.stdout), stdout, "the same report");
+}
+
+#[test]
+fn sigterm_mid_trial_stops_the_run_and_fails_the_trial() {
+    let _g = serial();
+    let rig = rig("sigterm", "");
+    let st = study(&rig.scratch, "live-term", None);
+    let sub = rig.ipc.client.state_subscriber("wrist").unwrap();
+    let life = rig.ipc.client.lifecycle_subscriber().unwrap();
+    let mut tuner = Piped::spawn(rig.run_live(&st, 2).stderr(Stdio::null()));
+    let run_id = wait_running(&rig, &sub, 60 * S);
+    tuner.signal(nix::sys::signal::Signal::SIGTERM);
+    let status = tuner.wait_timeout(30 * S).expect("the tuner did not exit on SIGTERM");
+    assert_eq!(status.code(), Some(5));
+    // It stopped the run (before its 4 s), and the joint is safe.
+    let e = rig.ipc.wait_event(&life, EventKind::RunEnded, 10 * S).expect("no RunEnded");
+    assert_eq!(e.run_id, run_id);
+    assert!(e.value < 4.0, "the run went to its end: t = {}", e.value);
+    assert!(eventually(10 * S, || rig.sim.safe_registers(6) == (0, 0, 0)));
+    let ts = rig.trials("live-term");
+    assert_eq!(ts.len(), 1);
+    assert_eq!(ts[0].state, State::Fail);
+    let r = attr(&ts[0], "reason").as_str().unwrap();
+    assert!(r.contains("interrupted by signal 15"), "{r}");
+}
+
+#[test]
+fn a_stop_from_another_client_ends_the_campaign() {
+    let _g = serial();
+    let rig = rig("foreign-stop", "");
+    let st = study(&rig.scratch, "live-stopped", None);
+    let sub = rig.ipc.client.state_subscriber("wrist").unwrap();
+    let mut tuner = Piped::spawn(rig.run_live(&st, 3).stderr(Stdio::null()));
+    let run_id = wait_running(&rig, &sub, 60 * S);
+    assert_eq!(rig.ipc.request(ControlRequest::new(ControlKind::Stop, 2)).ok, 1);
+    let status = tuner.wait_timeout(30 * S).expect("the tuner went on after a foreign Stop");
+    assert_eq!(status.code(), Some(5));
+    let ts = rig.trials("live-stopped");
+    assert_eq!(ts.len(), 1, "no further run after the Stop");
+    assert_eq!(ts[0].state, State::Fail);
+    let r = attr(&ts[0], "reason").as_str().unwrap();
+    assert!(
+        r.contains(&format!("run {run_id} ended at t = ")) && r.contains("another client"),
+        "{r}"
+    );
+}
+
+#[test]
+fn live_needs_a_daemon_and_one_worker() {
+    let _g = serial();
+    let scratch = Scratch::new("tuner-attach");
+    let st = study(&scratch, "live-absent", None);
+    let storage = format!("journal:{}", scratch.path("journal.log").display());
+    let run = |extra: &[&str]| {
+        let mut c = Command::new(bin("npid-tuner"));
+        c.arg("run").arg(&st).args(["--storage", &storage, "--backend", "live", "--trials", "1"]);
+        output(c.args(extra), 60 * S)
+    };
+    let o = run(&[]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("needs --ipc-prefix NAME"), "{}", text(&o.stderr));
+    let p = prefix("tuner-absent");
+    let o = run(&["--ipc-prefix", &p, "--workers", "2"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("one trial at a time"), "{}", text(&o.stderr));
+    let o = run(&["--ipc-prefix", &p]);
+    assert_eq!(o.status.code(), Some(4), "{}", text(&o.stderr));
+    assert!(text(&o.stderr).contains("no npidd serves this prefix"), "{}", text(&o.stderr));
+    assert!(!scratch.path("journal.log").exists(), "nothing is written without a daemon");
 }
