@@ -357,6 +357,13 @@ impl Live {
             .filter(|v| v.is_finite())
             .map_or(String::new(), |v| format!(", value {v}"));
         let detail = ev.map_or_else(|| st.detail().to_string(), |e| e.detail().to_string());
+        // A Status reply carries the latched reason but no text.
+        let detail = if detail.is_empty() {
+            "the daemon reports the trip latched (it persists across restarts until cleared)"
+                .to_string()
+        } else {
+            detail
+        };
         let safe = self.safe_readback();
         LiveError::Tripped { reason, value, detail, safe }
     }
