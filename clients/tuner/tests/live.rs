@@ -340,13 +340,16 @@ fn kill_9_mid_trial_the_run_ends_by_itself_and_resume_fails_the_trial() {
     drop(tuner);
     // The daemon ends the run at its duration (the tuner only starts finite runs) and makes
     // the joint safe.
-    let mut ended = false;
+    let mut ended = None;
     assert!(eventually(30 * S, || {
         if let Some(e) = rig.ipc.wait_event(&life, EventKind::RunEnded, S) {
-            ended |= e.run_id == run_id && e.reason == ipc::TripReason::None as u8;
+            if e.run_id == run_id && e.reason == ipc::TripReason::None as u8 {
+                ended = Some(e.value);
+            }
         }
-        ended
+        ended.is_some()
     }));
+    assert!(ended.unwrap() >= 4.0, "stopped early at t = {:?}", ended);
     assert!(eventually(10 * S, || rig.sim.safe_registers(6) == (0, 0, 0)));
     assert_eq!(rig.status().run_state(), Ok(RunState::Stopped));
     let before = rig.trials("live-kill");
@@ -507,4 +510,33 @@ fn live_needs_a_daemon_and_one_worker() {
     assert_eq!(o.status.code(), Some(4), "{}", text(&o.stderr));
     assert!(text(&o.stderr).contains("no npidd serves this prefix"), "{}", text(&o.stderr));
     assert!(!scratch.path("journal.log").exists(), "nothing is written without a daemon");
+}
+
+#[test]
+fn a_run_in_progress_is_waited_for_not_stopped() {
+    let _g = serial();
+    let rig = rig("busy", "");
+    let st = study(&rig.scratch, "live-busy", None);
+    let life = rig.ipc.client.lifecycle_subscriber().unwrap();
+    // Someone else's run (3 s), started just before the tuner.
+    let mut spec = ipc::ReferenceSpec::default();
+    spec.duration_s = 3.0;
+    spec.shape = ipc::ReferenceShape::Hold.raw();
+    spec.step_deg = 0.0; // npidd checks the configured 40 deg step even for a hold
+    let r = rig.ipc.request(ControlRequest::start_run(5, spec));
+    assert_eq!(r.ok, 1, "{}", r.detail());
+    let foreign = r.run_id;
+    let out = output(&mut rig.run_live(&st, 1), 120 * S);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains(&format!("a run (id {foreign}) is in progress")),
+        "{}",
+        text(&out.stderr)
+    );
+    let e = rig.ipc.wait_event(&life, EventKind::RunEnded, 10 * S).expect("no RunEnded");
+    assert_eq!(e.run_id, foreign);
+    assert!(e.value >= 3.0, "the tuner stopped someone else's run at t = {}", e.value);
+    let ts = rig.trials("live-busy");
+    assert_eq!(ts[0].state, State::Complete, "{:?}", ts[0].user_attrs);
+    assert_eq!(num(&ts[0], "live_run_id") as u64, foreign + 1);
 }
