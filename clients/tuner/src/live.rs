@@ -242,6 +242,8 @@ impl Live {
         let services = Services::new(&prefix).map_err(|e| attach_err(e.to_string()))?;
         let node = ipc::node::<ipc::Ipc>(&format!("npid-tuner-{}", std::process::id()))
             .map_err(|e| attach_err(e.to_string()))?;
+        // (A tuner killed with -9 leaves its node and client port behind; iceoryx2 removes
+        // dead nodes when a node is created, as here, so they do not fill the service.)
         let client = Client::new(&services, node);
         let end = Instant::now() + ATTACH_TIMEOUT;
         let joints = loop {
