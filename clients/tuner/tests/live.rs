@@ -110,7 +110,7 @@ soft_start_sec = 0.5
 struct Rig {
     scratch: Scratch,
     sim: DxlSim,
-    _daemon: Proc,
+    daemon: Proc,
     prefix: String,
     ipc: Ipc,
 }
@@ -122,7 +122,7 @@ fn rig(name: &str, joint_extra: &str) -> Rig {
     let prefix = prefix(&format!("tuner-{name}"));
     let daemon = start_npidd(&cfg, &prefix, false);
     let ipc = Ipc::connect(&prefix, 20 * S);
-    Rig { scratch, sim, _daemon: daemon, prefix, ipc }
+    Rig { scratch, sim, daemon, prefix, ipc }
 }
 
 impl Rig {
@@ -539,4 +539,27 @@ fn a_run_in_progress_is_waited_for_not_stopped() {
     let ts = rig.trials("live-busy");
     assert_eq!(ts[0].state, State::Complete, "{:?}", ts[0].user_attrs);
     assert_eq!(num(&ts[0], "live_run_id") as u64, foreign + 1);
+}
+
+#[test]
+fn the_daemon_going_away_mid_trial_fails_the_trial_and_stops_the_campaign() {
+    let _g = serial();
+    let mut rig = rig("daemon-gone", "");
+    let st = study(&rig.scratch, "live-gone", None);
+    let sub = rig.ipc.client.state_subscriber("wrist").unwrap();
+    let mut tuner = Piped::spawn(rig.run_live(&st, 3).stderr(Stdio::piped()));
+    wait_running(&rig, &sub, 60 * S);
+    rig.daemon.0.kill().unwrap();
+    rig.daemon.0.wait().unwrap();
+    let status = tuner.wait_timeout(60 * S).expect("the tuner did not notice");
+    let mut err = String::new();
+    use std::io::Read as _;
+    tuner.child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert_eq!(status.code(), Some(4), "{err}");
+    assert!(err.contains("no state sample of joint wrist"), "{err}");
+    let ts = rig.trials("live-gone");
+    assert_eq!(ts.len(), 1, "no trial after the daemon went away");
+    assert_eq!(ts[0].state, State::Fail);
+    let r = attr(&ts[0], "reason").as_str().unwrap();
+    assert!(r.contains("no state sample"), "{r}");
 }
