@@ -194,10 +194,9 @@ pub fn reference_spec(cfg: &Config) -> Result<ReferenceSpec, LiveError> {
             spec.amplitude_deg = r.amplitude_deg;
             spec.frequency_hz = r.frequency_hz;
             spec.soft_start_s = r.soft_start_sec;
-            // A sine run has no step. Said explicitly because npidd's envelope check takes the
-            // larger of the amplitude and the configured step_delta_deg whatever the shape
-            // (the Stage-A configs keep step_delta_deg = 40 > q_abs_guard_deg = 35 from the
-            // archive), which would refuse every sine run. The amplitude is still checked.
+            // A sine run has no step (said explicitly: the Stage-A configs keep the archive's
+            // step_delta_deg = 40 beside q_abs_guard_deg = 35; npidd checks only the active
+            // shape's reach, so this is belt and braces, and older daemons need it).
             spec.step_deg = 0.0;
         }
         CfgShape::Step => {

@@ -460,6 +460,31 @@ impl Config {
         }
     }
 
+    /// The step targets relative to the centre (deg): the sequence, else the absolute target,
+    /// else the single delta.
+    pub fn step_targets_deg(&self) -> Vec<f64> {
+        let r = &self.reference;
+        match (&r.step_sequence_deg, r.step_absolute_target_deg) {
+            (Some(s), _) if !s.trim().is_empty() => parse_sequence(s).unwrap_or_default(),
+            (_, Some(abs)) => vec![abs - self.startup.start_center_deg],
+            _ => vec![r.step_delta_deg.unwrap_or(0.0)],
+        }
+    }
+
+    /// How far from the centre the configured reference commands the joint (deg), for the
+    /// envelope check: the sine's amplitude, the largest step target, 0 for hold and external
+    /// (external setpoints are checked one by one). Only the active shape counts: a step size
+    /// kept in a sine config does not move the joint.
+    pub fn reference_reach_deg(&self) -> f64 {
+        match self.reference.reference_shape {
+            ReferenceShape::Sine => self.reference.amplitude_deg.abs(),
+            ReferenceShape::Step => {
+                self.step_targets_deg().into_iter().map(f64::abs).fold(0.0, f64::max)
+            }
+            ReferenceShape::Hold | ReferenceShape::External => 0.0,
+        }
+    }
+
     pub fn to_params(&self) -> ControllerParams {
         let r = &self.reference;
         let reference = match r.reference_shape {
@@ -469,12 +494,7 @@ impl Config {
                 soft_start_sec: r.soft_start_sec,
             },
             ReferenceShape::Step => {
-                let centre_deg = self.startup.start_center_deg;
-                let targets_deg = match (&r.step_sequence_deg, r.step_absolute_target_deg) {
-                    (Some(s), _) if !s.trim().is_empty() => parse_sequence(s).unwrap_or_default(),
-                    (_, Some(abs)) => vec![abs - centre_deg],
-                    _ => vec![r.step_delta_deg.unwrap_or(0.0)],
-                };
+                let targets_deg = self.step_targets_deg();
                 Reference::Steps(StepSequence {
                     start_sec: r.step_start_sec.unwrap_or(0.0),
                     segment_sec: r.step_segment_sec.unwrap_or(0.0),

@@ -138,8 +138,7 @@ pub fn apply_reference(cfg: &Config, spec: &ReferenceSpec, file: &str) -> Result
         return Err(Refusal::new(RefusalReason::BadRequest, "a per-run centre is not supported: set startup.start_center_deg in the controller config"));
     }
     // The envelope: the commanded motion must fit inside the position guard.
-    let reach =
-        c.reference.amplitude_deg.abs().max(c.reference.step_delta_deg.unwrap_or(0.0).abs());
+    let reach = c.reference_reach_deg();
     if let Some(guard) = c.guard.q_abs_guard_deg {
         if reach > guard {
             return Err(Refusal::new(RefusalReason::OutOfEnvelope, format!("reference reaches {reach} deg from the centre, beyond q_abs_guard_deg = {guard}")));
@@ -240,6 +239,23 @@ mod tests {
         req.reference.duration_s = -1.0;
         assert_eq!(
             plan_for(&[headline()], &files, &req).unwrap_err().reason,
+            RefusalReason::OutOfEnvelope
+        );
+    }
+
+    #[test]
+    fn only_the_active_shape_counts_for_the_envelope() {
+        // A sine config that keeps a 40 deg step size beside a 35 deg guard (the Stage-A
+        // archive does) runs its 10 deg sine; the same config as a step is refused.
+        let mut c = headline();
+        c.reference.step_delta_deg = Some(40.0);
+        c.guard.q_abs_guard_deg = Some(35.0);
+        let spec = ReferenceSpec::default();
+        assert!(apply_reference(&c, &spec, "headline").is_ok());
+        let mut step = ReferenceSpec::default();
+        step.shape = ReferenceShape::Step as u8;
+        assert_eq!(
+            apply_reference(&c, &step, "headline").unwrap_err().reason,
             RefusalReason::OutOfEnvelope
         );
     }
