@@ -172,6 +172,9 @@ pub struct TrackingSection {
     pub integral_limit: f64,
     #[serde(default)]
     pub disable_anti_windup: bool,
+    /// B.5 conditional integration (the direct baseline's deployed code); default false.
+    #[serde(default)]
+    pub freeze_integral_on_saturation: bool,
 }
 
 /// The NN regressor ([`PhiForm`]); psi_hat is a vector of rbf_nodes weights in both.
@@ -500,6 +503,7 @@ impl Config {
             max_abs_e_dot: self.tracking.max_abs_e_dot,
             integral_limit: self.tracking.integral_limit,
             disable_anti_windup: self.tracking.disable_anti_windup,
+            freeze_integral_on_saturation: self.tracking.freeze_integral_on_saturation,
             gamma_link: n.gamma_link,
         };
         let feedforward =

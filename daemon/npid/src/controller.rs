@@ -171,7 +171,8 @@ impl Joint {
         finite(Signal::SetpointVelocity, reference.qd_ref)?;
 
         let dt = self.dt;
-        let errors = self.params.tracking.step(
+        let (e_int_prev, psi_prev) = (self.tracking.e_int, self.tracking.psi);
+        let mut errors = self.params.tracking.step(
             &mut self.tracking,
             q,
             qd_raw,
@@ -194,6 +195,15 @@ impl Joint {
             (Law::Pid(p), _) => p.step(&errors, reference.qd_ref),
             (Law::Npid(_), None) => unreachable!("NPID state is created with the joint"),
         };
+        if law.saturated && self.params.tracking.freeze_integral_on_saturation {
+            self.params.tracking.hold_integral(
+                &mut self.tracking,
+                &mut errors,
+                e_int_prev,
+                psi_prev,
+                dt,
+            );
+        }
         let mut current = self.params.deploy.step(&mut self.deploy, law.u_cmd, dt);
         if let Some(g) = f.goal_current_raw {
             self.deploy.goal = g;

@@ -14,6 +14,10 @@ pub struct TrackingParams {
     pub integral_limit: f64,
     /// The companion switch: integrate without the clamp.
     pub disable_anti_windup: bool,
+    /// Conditional integration (B.5, the direct baseline's deployed code): on a saturated step
+    /// e_int keeps its previous value and Psi is re-formed from it. Off (the headline run
+    /// integrates through saturation) unless a config sets it.
+    pub freeze_integral_on_saturation: bool,
     /// Composite-error gain gamma_link of Psi (eq. 3).
     pub gamma_link: f64,
 }
@@ -70,5 +74,28 @@ impl TrackingParams {
         st.e_int = e_int;
         st.psi = psi;
         Errors { qd_f, q_pred, e, e_dot, e_int, psi, psi_dot }
+    }
+
+    /// The B.5 roll-back, applied after the law found this step saturated: e_int returns to
+    /// `e_int_prev` (the value before [`Self::step`]) and Psi, psi_dot are re-formed from it, so
+    /// the next step integrates from the held value and the logged Psi matches it. The command
+    /// itself was already decided (and clamped) from the tentative Psi, which is the order the
+    /// full log of the direct baseline shows: every saturated row sits at exactly max_control,
+    /// while its Psi matches the held integral (npid.md B.5).
+    #[inline]
+    pub fn hold_integral(
+        &self,
+        st: &mut TrackingState,
+        err: &mut Errors,
+        e_int_prev: f64,
+        psi_prev: f64,
+        dt: f64,
+    ) {
+        let g = self.gamma_link;
+        err.e_int = e_int_prev;
+        err.psi = err.e_dot + 2.0 * g * err.e + g * g * e_int_prev;
+        err.psi_dot = (err.psi - psi_prev) / dt;
+        st.e_int = e_int_prev;
+        st.psi = err.psi;
     }
 }

@@ -21,6 +21,7 @@ fn tracking() -> TrackingParams {
         max_abs_e_dot: 1.0,
         integral_limit: 0.2,
         disable_anti_windup: false,
+        freeze_integral_on_saturation: false,
         gamma_link: 2.0,
     }
 }
@@ -301,4 +302,65 @@ fn matched_pid_equals_frozen_npid() {
     let b = pid.step(&err, 0.01);
     close(a.u_cmd, b.u_cmd, 1e-15);
     assert!(a.u_cmd != 0.0);
+}
+
+/// B.5: the direct baseline's conditional integration. On a saturated step e_int keeps the
+/// previous step's value (also on the first saturated step after unsaturated ones) and Psi is
+/// formed from the held value; unsaturated steps integrate e dt. With the switch off (the
+/// headline's behaviour) e_int integrates through saturation. The published window never
+/// saturates, so this is the only check of the rule.
+#[test]
+fn conditional_integration_holds_e_int_on_saturated_steps() {
+    let cfg = common::config("paper-pure.toml");
+    assert!(cfg.tracking.freeze_integral_on_saturation);
+    assert_eq!(cfg.npid.max_control, 0.0516605063);
+    let run = |freeze: bool| {
+        let mut params = cfg.to_params();
+        params.tracking.freeze_integral_on_saturation = freeze;
+        let mut j = npid::Joint::new(params);
+        let dt = 1.0 / 24.0;
+        let q_c = 140f64.to_radians();
+        // At the centre for 2 s (small errors), then held 12 deg off (saturates), then back.
+        (0..120)
+            .map(|k| {
+                let off = if (48..84).contains(&k) { -12f64.to_radians() } else { 0.0 };
+                let m = npid::Measurement {
+                    t: k as f64 * dt,
+                    q: q_c + off,
+                    qd_raw: 0.0,
+                    present_current_raw: None,
+                };
+                j.step(&m).unwrap()
+            })
+            .collect::<Vec<_>>()
+    };
+    let frozen = run(true);
+    let g = cfg.npid.gamma_link;
+    let dt = 1.0 / 24.0;
+    let (mut held, mut integrated) = (0, 0);
+    for w in frozen.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        let e = &b.errors;
+        if b.law.saturated {
+            assert_eq!(e.e_int, a.errors.e_int, "t = {}: held", b.t);
+            held += 1;
+        } else {
+            close(e.e_int, (a.errors.e_int + e.e * dt).clamp(-1.6504936083, 1.6504936083), 1e-15);
+            integrated += 1;
+        }
+        close(e.psi, e.e_dot + 2.0 * g * e.e + g * g * e.e_int, 1e-14);
+        close(e.psi_dot, (e.psi - a.errors.psi) / dt, 1e-9);
+        assert!(b.law.u_cmd.abs() <= 0.0516605063);
+    }
+    assert!(held >= 10 && integrated >= 10, "held {held}, integrated {integrated}");
+    let first_sat = frozen.iter().position(|s| s.law.saturated).unwrap();
+    assert!(!frozen[first_sat - 1].law.saturated);
+    assert_eq!(frozen[first_sat].errors.e_int, frozen[first_sat - 1].errors.e_int);
+    // Switch off: the same saturated steps integrate.
+    let free = run(false);
+    let k = free.iter().position(|s| s.law.saturated).unwrap();
+    assert_eq!(k, first_sat, "identical up to the first saturation");
+    let e = &free[k].errors;
+    close(e.e_int, free[k - 1].errors.e_int + e.e * dt, 1e-15);
+    assert!(e.e_int != free[k - 1].errors.e_int);
 }

@@ -43,7 +43,7 @@ proptest! {
         lim in 0.01f64..10.0, edmax in 0.01f64..10.0,
         xs in prop::collection::vec((-5.0f64..5.0, -50.0f64..50.0, -5.0f64..5.0, -50.0f64..50.0), 1..200),
     ) {
-        let p = TrackingParams { qd_lpf_alpha: 0.3, predict_horizon_sec: 0.01, max_abs_e_dot: edmax, integral_limit: lim, disable_anti_windup: false, gamma_link: 1.2 };
+        let p = TrackingParams { qd_lpf_alpha: 0.3, predict_horizon_sec: 0.01, max_abs_e_dot: edmax, integral_limit: lim, disable_anti_windup: false, freeze_integral_on_saturation: false, gamma_link: 1.2 };
         let mut st = TrackingState::default();
         for (q, qd, qr, qdr) in xs {
             let e = p.step(&mut st, q, qd, qr, qdr, 1.0 / 24.0);
