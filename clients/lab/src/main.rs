@@ -1,7 +1,7 @@
 //! `npid`: offline tools around the controller. Each subcommand lives in its own module with an
 //! `Args` struct and a `run` function; adding one is a variant here and a module.
 
-use lab::{demo, import, replay, sim};
+use lab::{calibrate, demo, import, replay, sim, twin_check};
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -27,18 +27,26 @@ enum Command {
     Sim(sim::Args),
     /// The headline experiment end to end: dxl-sim, npidd, supervisor and logger as processes.
     Demo(demo::Args),
+    /// The twin against the hardware: the 24 Stage-A trials and the 300 s headline and baseline.
+    TwinCheck(twin_check::Args),
+    /// Calibrate the wrist plant in closed loop (even Stage-A trials and the two log windows).
+    Calibrate(calibrate::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Replay(a) => replay::run(a),
-        Command::Import(a) => import::run(a),
-        Command::Sim(a) => sim::run(a),
-        Command::Demo(a) => demo::run(a),
+        Command::Replay(a) => replay::run(a).map(Ok),
+        Command::Import(a) => import::run(a).map(Ok),
+        Command::Sim(a) => sim::run(a).map(Ok),
+        Command::Demo(a) => demo::run(a).map(Ok),
+        // These two say "ran, but a target was missed / nothing written" with exit 1.
+        Command::TwinCheck(a) => twin_check::run(a).map(|ok| ok.then_some(()).ok_or(1)),
+        Command::Calibrate(a) => calibrate::run(a).map(|ok| ok.then_some(()).ok_or(1)),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(Ok(())) => ExitCode::SUCCESS,
+        Ok(Err(code)) => ExitCode::from(code),
         Err(e) => {
             eprintln!("npid: error: {e}");
             ExitCode::from(2)

@@ -34,7 +34,8 @@ pub struct Args {
     /// config/plant/xm430-w350.toml.
     #[arg(long)]
     plant: Option<PathBuf>,
-    /// Seed of the plant's measurement noise.
+    /// Seed of the run: the plant's measurement noise and, where the plant file sets a spread,
+    /// this run's friction and start position (what differs between hardware runs).
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Run length (s); default: the config's run.duration.
@@ -47,7 +48,8 @@ pub struct Args {
     #[arg(long, default_value = "XM430-W350")]
     model: String,
     /// Joint angle (deg) where the plant rests before pre-centring; default 4 deg below the
-    /// config's start_center_deg, so the pre-centring does some work.
+    /// config's start_center_deg (so the pre-centring does some work) plus the seed's draw
+    /// within the plant's start_spread_deg. Given, it overrides the draw.
     #[arg(long)]
     initial_deg: Option<f64>,
     /// Dynamixel ID of the virtual device.
@@ -77,7 +79,8 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     if !(duration.is_finite() && duration > 0.0 && duration <= 86_400.0) {
         return Err(format!("--duration {duration}: outside (0, 86400] s").into());
     }
-    let initial_deg = a.initial_deg.unwrap_or(cfg.startup.start_center_deg - 4.0);
+    let initial_deg =
+        a.initial_deg.unwrap_or_else(|| default_initial_deg(&cfg, &plant_params, a.seed));
     let r = simulate(&cfg, plant_params.clone(), model, a.id, a.seed, duration, initial_deg)?;
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let csv = a.out.join("samples.csv");
@@ -116,6 +119,12 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     }
     writeln!(out, "wrote {} and {}", csv.display(), summary_path.display())?;
     Ok(())
+}
+
+/// Where run `seed` rests before pre-centring when no start is given: 4 deg below the
+/// pre-centring target plus the plant's drawn run-to-run offset.
+pub fn default_initial_deg(cfg: &Config, plant: &JointParams, seed: u64) -> f64 {
+    cfg.startup.start_center_deg - 4.0 + plant.drawn_start_offset_deg(seed)
 }
 
 /// The embedded default plant: the NED3 Pro wrist fitted to the published hardware logs.

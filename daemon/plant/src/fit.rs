@@ -4,7 +4,9 @@
 //! segments ([`segments`]), simulate one segment open-loop with the logged current
 //! ([`simulate_segment`]), score the model ([`evaluate`], [`cost`]), and a small derivative-free
 //! minimiser ([`nelder_mead`]) over the few free parameters ([`Free`]). The `fit-plant` binary
-//! (src/bin/fit-plant.rs) runs the fit and writes `config/plant/ned3pro-wrist.toml`.
+//! (src/bin/fit-plant.rs) runs the open-loop fit and writes
+//! `config/plant/ned3pro-wrist-openloop.toml`; `npid calibrate` (clients/lab) reuses the
+//! segments, the scoring and the minimiser for the closed-loop calibration.
 //!
 //! Log format: the companion repository's closed-loop CSV (one row per control sample, 24 Hz;
 //! columns by header name). Used columns:
@@ -395,12 +397,36 @@ pub fn coordinates(p: &JointParams, free: &[Free]) -> Vec<f64> {
 /// `max_evals` evaluations or when the simplex's cost spread falls below `ftol`. Returns the best
 /// point and its cost. Deterministic.
 pub fn nelder_mead(
-    mut f: impl FnMut(&[f64]) -> f64,
+    f: impl FnMut(&[f64]) -> f64,
     x0: &[f64],
     step: &[f64],
     max_evals: usize,
     ftol: f64,
 ) -> (Vec<f64>, f64) {
+    let m = minimise(f, x0, step, max_evals, ftol);
+    (m.x, m.cost)
+}
+
+/// The outcome of [`minimise`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Minimum {
+    pub x: Vec<f64>,
+    pub cost: f64,
+    pub evals: usize,
+    /// The simplex's cost spread fell below `ftol` (false: stopped by `max_evals`, so `x` is
+    /// only the best point seen, not a minimum).
+    pub converged: bool,
+}
+
+/// [`nelder_mead`], also saying whether it converged and how many evaluations it used.
+pub fn minimise(
+    mut f: impl FnMut(&[f64]) -> f64,
+    x0: &[f64],
+    step: &[f64],
+    max_evals: usize,
+    ftol: f64,
+) -> Minimum {
+    let mut converged = false;
     let n = x0.len();
     let mut pts: Vec<Vec<f64>> = vec![x0.to_vec()];
     for i in 0..n {
@@ -416,6 +442,7 @@ pub fn nelder_mead(
         pts = idx.iter().map(|&i| pts[i].clone()).collect();
         fs = idx.iter().map(|&i| fs[i]).collect();
         if (fs[n] - fs[0]).abs() <= ftol * (1.0 + fs[0].abs()) {
+            converged = true;
             break;
         }
         let centroid: Vec<f64> =
@@ -465,7 +492,7 @@ pub fn nelder_mead(
         }
     }
     let best = (0..=n).min_by(|&a, &b| fs[a].total_cmp(&fs[b])).unwrap_or(0);
-    (pts[best].clone(), fs[best])
+    Minimum { x: pts[best].clone(), cost: fs[best], evals, converged }
 }
 
 /// Paths and filter coefficients of the two published logs, relative to the companion data

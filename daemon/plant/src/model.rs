@@ -29,6 +29,11 @@
 //! no offset) and Present Velocity = round(q_dot/0.229 rpm + noise), Gaussian noise from a
 //! ChaCha8 stream seeded at construction. Everything is deterministic for a given seed and call
 //! sequence. `advance` does not allocate.
+//!
+//! Run-to-run variation: with `friction_spread_rel` > 0 the first draw of the seed's stream
+//! scales static and Coulomb friction by exp(s*z) for the whole run (a hardware run does not
+//! repeat its friction exactly); the start position is drawn by the caller
+//! ([`JointParams::drawn_start_offset_deg`]).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -39,6 +44,13 @@ use crate::params::{JointParams, RangeError};
 pub use dynamixel::units::{
     RAD_PER_TICK, TICKS_PER_REV, VELOCITY_RAD_S_PER_LSB as VELOCITY_LSB_RAD_S,
 };
+
+/// Standard normal sample (Box-Muller, one value per call, deterministic).
+fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = 1.0 - rng.random::<f64>(); // (0, 1]
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
 
 /// The simulated joint. See the module docs for the model.
 #[derive(Debug, Clone)]
@@ -85,10 +97,19 @@ impl Joint {
     ) -> Result<Joint, RangeError> {
         params.validate()?;
         let inertia = params.total_inertia_kg_m2();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut params = params;
+        if params.friction_spread_rel > 0.0 {
+            // Drawn before any noise, so the friction of a run depends on the seed alone.
+            let z = gauss(&mut rng);
+            let k = (params.friction_spread_rel * z).exp();
+            params.coulomb_friction_n_m *= k;
+            params.static_friction_n_m *= k;
+        }
         let mut j = Joint {
             p: params,
             inertia,
-            rng: ChaCha8Rng::seed_from_u64(seed),
+            rng,
             i_cmd: 0.0,
             enabled: true,
             i_loop: 0.0,
@@ -104,6 +125,7 @@ impl Joint {
         Ok(j)
     }
 
+    /// This run's parameters: static and Coulomb friction include the seed's spread draw.
     pub fn params(&self) -> &JointParams {
         &self.p
     }
@@ -240,11 +262,8 @@ impl Joint {
         }
     }
 
-    /// Standard normal sample (Box-Muller, one value per call, deterministic).
     fn gauss(&mut self) -> f64 {
-        let u1: f64 = 1.0 - self.rng.random::<f64>(); // (0, 1]
-        let u2: f64 = self.rng.random::<f64>();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        gauss(&mut self.rng)
     }
 
     /// Present Position: output angle in ticks (4096/rev, multi-turn, q = ticks*2*pi/4096 with

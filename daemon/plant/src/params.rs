@@ -68,6 +68,13 @@ pub struct JointParams {
     pub rail_stall_current_a: f64,
     /// Speed at which back-EMF reaches the supply rail (datasheet no-load speed), rad/s.
     pub rail_no_load_speed_rad_s: f64,
+    /// Run-to-run variation of friction: each run (seed) scales the static and Coulomb friction
+    /// by one factor exp(s*z), z standard normal, s this value (0 = every run the same). Real
+    /// gear trains differ between runs (temperature, lubricant, where the teeth mesh).
+    pub friction_spread_rel: f64,
+    /// Run-to-run variation of where the joint rests before a run: the seed draws an offset,
+    /// uniform in +- this value, deg (see [`JointParams::drawn_start_offset_deg`]).
+    pub start_spread_deg: f64,
 }
 
 impl Default for JointParams {
@@ -90,12 +97,17 @@ impl Default for JointParams {
             integration_step_s: 5.0e-4,
             rail_stall_current_a: 2.3,
             rail_no_load_speed_rad_s: 46.0 * RPM,
+            friction_spread_rel: 0.0,
+            start_spread_deg: 0.0,
         }
     }
 }
 
+/// Mixed into the seed for the start-position draw (an arbitrary constant: "start" in ASCII).
+const START_STREAM: u64 = 0x7374_6172_7400_0000;
+
 /// Every key of the TOML form, in declaration order.
-pub const KEYS: [&str; 17] = [
+pub const KEYS: [&str; 19] = [
     "torque_constant_n_m_per_a",
     "reflected_inertia_kg_m2",
     "link_inertia_kg_m2",
@@ -113,6 +125,8 @@ pub const KEYS: [&str; 17] = [
     "integration_step_s",
     "rail_stall_current_a",
     "rail_no_load_speed_rad_s",
+    "friction_spread_rel",
+    "start_spread_deg",
 ];
 
 /// One value outside its allowed closed range `[min, max]` (NaN and infinities are always out).
@@ -236,7 +250,7 @@ impl JointParams {
     }
 
     /// Each key with its value and allowed closed range (and a note for a relative bound).
-    pub fn ranges(&self) -> [(&'static str, f64, f64, f64, Option<&'static str>); 17] {
+    pub fn ranges(&self) -> [(&'static str, f64, f64, f64, Option<&'static str>); 19] {
         let p = self;
         [
             ("torque_constant_n_m_per_a", p.torque_constant_n_m_per_a, 0.01, 20.0, None),
@@ -269,7 +283,21 @@ impl JointParams {
             ("integration_step_s", p.integration_step_s, 1.0e-5, 1.0e-3, None),
             ("rail_stall_current_a", p.rail_stall_current_a, 0.01, 20.0, None),
             ("rail_no_load_speed_rad_s", p.rail_no_load_speed_rad_s, 0.01, 100.0, None),
+            ("friction_spread_rel", p.friction_spread_rel, 0.0, 1.0, None),
+            ("start_spread_deg", p.start_spread_deg, 0.0, 30.0, None),
         ]
+    }
+
+    /// The offset (deg) from the nominal rest position that run `seed` starts at, uniform in
+    /// +- `start_spread_deg`. A stream of its own (not the noise stream), so the start does not
+    /// shift the measurement noise of a run.
+    pub fn drawn_start_offset_deg(&self, seed: u64) -> f64 {
+        use rand::{Rng, SeedableRng};
+        if self.start_spread_deg == 0.0 {
+            return 0.0;
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ START_STREAM);
+        self.start_spread_deg * (2.0 * rng.random::<f64>() - 1.0)
     }
 
     /// Range-checks every value; the first offending key is reported. Nothing is clamped.

@@ -1,4 +1,4 @@
-//! The fitted plant (config/plant/ned3pro-wrist.toml, written by `fit-plant`) against the
+//! The open-loop fitted plant (config/plant/ned3pro-wrist-openloop.toml, written by `fit-plant`) against the
 //! published hardware logs: driven open-loop by the logged Goal Current register in multiple-
 //! shooting segments (plant::fit), it must reproduce the logged positions of BOTH logs (the
 //! headline log it was fitted on and the pure log it was not) within the stated RMSE, beat the
@@ -25,8 +25,11 @@ fn data(name: &str) -> PathBuf {
 }
 
 fn fitted() -> JointParams {
-    JointParams::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/plant/ned3pro-wrist.toml"))
-        .unwrap()
+    JointParams::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../config/plant/ned3pro-wrist-openloop.toml"
+    ))
+    .unwrap()
 }
 
 fn log(which: (&str, f64)) -> (Log, Vec<Segment>) {
@@ -122,7 +125,7 @@ fn fitted_file_keeps_datasheet_values() {
     // Every key is in the file, each preceded by a comment.
     let text = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../config/plant/ned3pro-wrist.toml"
+        "/../../config/plant/ned3pro-wrist-openloop.toml"
     ))
     .unwrap();
     let lines: Vec<&str> = text.lines().collect();

@@ -1,6 +1,8 @@
 //! `fit-plant`: fits the joint model's few free parameters to the published hardware logs
 //! (multiple shooting, open loop, driven by the logged Goal Current register) and writes
-//! `config/plant/ned3pro-wrist.toml`. See `plant::fit`.
+//! `config/plant/ned3pro-wrist-openloop.toml`, the open-loop average predictor (it averages the
+//! stick-slip away). The default plant of `npid sim` is the closed-loop calibration of
+//! `npid calibrate` (config/plant/ned3pro-wrist.toml). See `plant::fit`.
 //!
 //! `cargo run --release -p plant --bin fit-plant -- [--data DIR] [--out FILE] [--bootstrap N]`
 
@@ -22,7 +24,7 @@ struct Args {
     #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/companion/data/best_results/raw"))]
     data: PathBuf,
     /// Output TOML.
-    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/plant/ned3pro-wrist.toml"))]
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/plant/ned3pro-wrist-openloop.toml"))]
     out: PathBuf,
     /// Bootstrap resamples (over segments) for the uncertainties; 0 = none.
     #[arg(long, default_value_t = 16)]
@@ -413,6 +415,13 @@ fn main() -> ExitCode {
         "rail_no_load_speed_rad_s",
         best.rail_no_load_speed_rad_s,
         "DATASHEET (kept): 46 rpm at 12 V.",
+    );
+    line(&mut s, "friction_spread_rel", 0.0, "Run-to-run friction spread: 0, an open-loop fit has no runs to vary (npid calibrate sets it for the twin).");
+    line(
+        &mut s,
+        "start_spread_deg",
+        0.0,
+        "Run-to-run start spread: 0 here (see friction_spread_rel).",
     );
     if let Err(e) = JointParams::from_toml_str(&s, "generated") {
         eprintln!("fit-plant: generated file does not load: {e}");

@@ -1,0 +1,217 @@
+//! `npid calibrate [--start FILE] [--out FILE] [--max-evals N] ...`: calibrates the wrist plant
+//! so the twin ranks parameter sets as the hardware did, and writes the plant file (by default
+//! config/plant/ned3pro-wrist.toml, the built-in default of `npid sim`).
+//!
+//! Procedure (re-runnable; deterministic for given options):
+//! 1. Data: the even-numbered Stage-A trials (12 of 24, 60 s each, run once on the hardware) and
+//!    the two published log windows (headline 45 s, direct baseline 150 s). The odd trials and
+//!    the published 300 s metrics are NOT used: `npid twin-check` reports them as predictions.
+//! 2. The twin runs each fit trial and both windows in closed loop (the `npid sim` loop, the real
+//!    controller) with the same seeds every evaluation (common random numbers, so the objective
+//!    is deterministic and the simplex can compare points).
+//! 3. Objective ([`crate::twin::Objective`]): per-trial level error (squared log ratio of the
+//!    seed-mean MAE, P95, max to the hardware), ranking error (1 - Spearman per metric), the log
+//!    windows' errors, zeta growth and peak Goal Current, their rest fraction and burst rate, and
+//!    the open-loop short-horizon position error of the logs' segments (goal current in).
+//! 4. Nelder-Mead in the fit module's coordinates (log scale for positive quantities). If the
+//!    simplex does not converge within --max-evals, nothing is written (exit 1) unless
+//!    --write-unconverged is given, and the file then says so.
+//!
+//! The run-to-run spread (friction_spread_rel, start_spread_deg) is not fitted: each hardware
+//! trial ran once, so the data cannot show it. It is taken from the start file, labelled an
+//! assumption.
+
+use std::error::Error;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use plant::fit::{self, Free, ALL_FREE};
+use plant::JointParams;
+
+use crate::twin::{Configs, Hardware, Objective, Terms};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Start point (plant TOML); default: the current built-in wrist.
+    #[arg(long)]
+    start: Option<PathBuf>,
+    /// Where to write the calibrated plant.
+    #[arg(long, default_value = "config/plant/ned3pro-wrist.toml")]
+    out: PathBuf,
+    /// Parameters to free (fit-plant names, comma separated).
+    #[arg(
+        long,
+        default_value = "reflected_inertia_kg_m2,coulomb_friction_n_m,static_friction_n_m,stribeck_velocity_rad_s,viscous_friction_n_m_s_per_rad,gravity_torque_n_m,gravity_down_angle_rad,current_lag_s"
+    )]
+    free: String,
+    /// Largest number of objective evaluations.
+    #[arg(long, default_value_t = 160)]
+    max_evals: usize,
+    /// Relative cost spread of the simplex at which it counts as converged.
+    #[arg(long, default_value_t = 1e-3)]
+    ftol: f64,
+    /// Initial simplex step in the coordinates (log scale: 0.3 = x1.35).
+    #[arg(long, default_value_t = 0.3)]
+    step: f64,
+    /// Seeds per closed-loop run in the objective.
+    #[arg(long, default_value_t = 2)]
+    seeds: u64,
+    /// Open-loop segment length for the short-horizon term, s.
+    #[arg(long, default_value_t = 1.0)]
+    segment: f64,
+    /// Stage-A trials to fit on (even numbers only: the odd ones are held out); default all 12.
+    #[arg(long)]
+    fit_trials: Option<String>,
+    /// Write the file even if the simplex did not converge (the file says so).
+    #[arg(long)]
+    write_unconverged: bool,
+    #[arg(long, default_value = "../shared/data/companion")]
+    companion: PathBuf,
+    #[arg(long, default_value = "config")]
+    configs: PathBuf,
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+}
+
+fn show(t: &Terms) -> String {
+    format!(
+        "total {:.4} (level {:.4}, rank {:.4}, windows {:.4}, stick {:.4}, open loop {:.4})",
+        t.total, t.level, t.rank, t.windows, t.stick, t.open_loop
+    )
+}
+
+pub fn run(a: Args) -> Result<bool, Box<dyn Error>> {
+    let start = match &a.start {
+        Some(p) => JointParams::load(p)?,
+        None => crate::sim::fitted_wrist(),
+    };
+    let names: Vec<&str> = a.free.split(',').map(str::trim).collect();
+    for n in &names {
+        if !ALL_FREE.iter().any(|f| f.name() == *n) {
+            let known: Vec<&str> = ALL_FREE.iter().map(|f| f.name()).collect();
+            return Err(format!("--free: unknown `{n}` (known: {})", known.join(", ")).into());
+        }
+    }
+    let free: Vec<Free> = ALL_FREE.iter().copied().filter(|f| names.contains(&f.name())).collect();
+    let cfgs = Configs::load(&a.configs)?;
+    let hw = Hardware::load(&a.companion, &cfgs)?;
+    let mut obj = Objective::new(&cfgs, &hw, (1..=a.seeds).collect(), a.threads, a.segment);
+    if let Some(list) = &a.fit_trials {
+        let t = crate::twin_check::parse_list(list)?;
+        if let Some(odd) = t.iter().find(|t| *t % 2 == 1) {
+            return Err(format!(
+                "--fit-trials: trial {odd} is held out (odd trials are predictions)"
+            )
+            .into());
+        }
+        if let Some(big) = t.iter().find(|t| **t >= crate::twin::STAGE_A_TRIALS) {
+            return Err(format!("--fit-trials: trial {big}: Stage A has trials 0..23").into());
+        }
+        obj.fit_trials = t;
+    }
+    let t0 = obj.terms(&start);
+    println!("start: {}", show(&t0));
+    let x0 = fit::coordinates(&start, &free);
+    let steps = vec![a.step; x0.len()];
+    let mut evals = 0usize;
+    let started = std::time::Instant::now();
+    let m = fit::minimise(
+        |x| {
+            evals += 1;
+            let c = obj.terms(&fit::apply(&start, &free, x)).total;
+            if evals % 10 == 0 {
+                eprintln!("  eval {evals}: {c:.4} ({:.0} s)", started.elapsed().as_secs_f64());
+            }
+            c
+        },
+        &x0,
+        &steps,
+        a.max_evals,
+        a.ftol,
+    );
+    let best = fit::apply(&start, &free, &m.x);
+    let t1 = obj.terms(&best);
+    println!(
+        "{} after {} evaluations ({:.0} s): {}",
+        if m.converged { "converged" } else { "NOT converged" },
+        m.evals,
+        started.elapsed().as_secs_f64(),
+        show(&t1)
+    );
+    if !m.converged && !a.write_unconverged {
+        println!(
+            "not writing {}: the simplex did not converge within --max-evals {} (raise it, or \
+             --write-unconverged to keep the best point seen)",
+            a.out.display(),
+            a.max_evals
+        );
+        return Ok(false);
+    }
+    if t1.total >= t0.total {
+        println!("not writing {}: no improvement on the start point", a.out.display());
+        return Ok(false);
+    }
+    let text = file_text(&a, &obj.fit_trials, &start, &best, &free, &t0, &t1, &m);
+    // Re-read what is written: the file must load as a plant.
+    JointParams::from_toml_str(&text, &a.out.display().to_string())?;
+    std::fs::write(&a.out, text).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    println!("wrote {}", a.out.display());
+    Ok(true)
+}
+
+fn file_text(
+    a: &Args,
+    fit_trials: &[usize],
+    start: &JointParams,
+    p: &JointParams,
+    free: &[Free],
+    t0: &Terms,
+    t1: &Terms,
+    m: &fit::Minimum,
+) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "# Plant (joint model) of the NED3 Pro wrist (joint 6, XM430-W350 at 12 V), current mode,\n\
+         # CALIBRATED IN CLOSED LOOP so the twin ranks parameter sets as the hardware did.\n\
+         # WRITTEN BY `npid calibrate` (clients/lab/src/calibrate.rs; procedure in its module docs);\n\
+         # do not edit by hand, re-run it. Check with `npid twin-check` (held-out = odd trials).\n\
+         #\n\
+         # Fit data: Stage-A trials {:?} (60 s each) and the two published log windows\n\
+         # (headline 45 s, direct baseline 150 s). Held out: odd trials, published 300 s metrics.\n\
+         # Options: --free {} --max-evals {} --ftol {} --step {} --seeds {} --segment {}\n\
+         # Result: {} after {} evaluations.\n\
+         #   start:      {}\n\
+         #   calibrated: {}\n\
+         # Free: {}. The rest is kept from the start file (datasheet: k_t, rail, backlash).\n\
+         # ASSUMPTION (not in the data: each hardware trial ran once): friction_spread_rel and\n\
+         # start_spread_deg, the run-to-run variation each seed draws.\n",
+        fit_trials,
+        a.free,
+        a.max_evals,
+        a.ftol,
+        a.step,
+        a.seeds,
+        a.segment,
+        if m.converged { "converged" } else { "NOT CONVERGED (--write-unconverged)" },
+        m.evals,
+        show(t0),
+        show(t1),
+        free.iter().map(|f| f.name()).collect::<Vec<_>>().join(", "),
+    );
+    // Every key with a comment saying where its value comes from.
+    let fitted: Vec<&str> = free.iter().map(|f| f.name()).collect();
+    for ((key, v, ..), (_, v0, ..)) in p.ranges().iter().zip(start.ranges().iter()) {
+        let why = if fitted.contains(key) {
+            format!("FITTED (closed loop); start value {v0:e}.")
+        } else if *key == "friction_spread_rel" || *key == "start_spread_deg" {
+            "ASSUMPTION (run-to-run spread, not identifiable from single runs): kept from the start file.".to_string()
+        } else if *key == "link_inertia_kg_m2" && fitted.contains(&"reflected_inertia_kg_m2") {
+            "0: folded into reflected_inertia_kg_m2 (only the sum is identifiable).".to_string()
+        } else {
+            "KEPT from the start file (datasheet value or earlier fit).".to_string()
+        };
+        let _ = writeln!(s, "\n# {why}\n{key} = {v:e}");
+    }
+    s
+}

@@ -1,0 +1,103 @@
+//! `npid twin-check` and `npid calibrate` as a user runs them (a few trials, one seed: short
+//! in a debug build; virtual time, no wall-clock gates).
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn repo(rel: &str) -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../..")).join(rel)
+}
+
+fn npid(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_npid"))
+        .args(args)
+        .arg("--companion")
+        .arg(repo("../shared/data/companion"))
+        .arg("--configs")
+        .arg(repo("config"))
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn twin_check_json_has_the_fixed_shape_and_the_hardware_numbers() {
+    let out = npid(&["twin-check", "--trials", "0-5", "--seeds", "2", "--json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let targets = v["targets"].as_array().unwrap();
+    let get = |name: &str| {
+        targets
+            .iter()
+            .find(|t| t["name"].as_str().unwrap().starts_with(name))
+            .unwrap_or_else(|| panic!("no target {name}: {v}"))
+    };
+    for t in targets {
+        for k in ["name", "twin_mean", "twin_std", "hardware", "tolerance", "met"] {
+            assert!(t.get(k).is_some(), "target lacks {k}: {t}");
+        }
+    }
+    // The published 300 s numbers (npid.md E) and the baseline's crossing.
+    assert!((get("headline.mae_deg")["hardware"].as_f64().unwrap() - 1.054).abs() < 1e-3);
+    assert!((get("baseline.mae_deg")["hardware"].as_f64().unwrap() - 10.476).abs() < 1e-3);
+    assert!((get("baseline.cross.z=pi/2")["hardware"].as_f64().unwrap() - 164.625151).abs() < 1e-6);
+    assert!((get("headline.rest_fraction")["hardware"].as_f64().unwrap() - 0.5917).abs() < 1e-3);
+    // The twin ran: finite errors, a seed spread, and the Stage-A rankings over both sets.
+    let mae = get("headline.mae_deg");
+    assert!(mae["twin_mean"].as_f64().unwrap() > 0.1, "{mae}");
+    assert!(mae["twin_std"].as_f64().unwrap() > 0.0, "seeds differ: {mae}");
+    for set in ["held_out", "all"] {
+        for m in ["mae_deg", "p95_deg", "max_deg"] {
+            let r = v["stage_a"]["spearman"][set][m].as_f64().unwrap();
+            assert!((-1.0..=1.0).contains(&r), "{set} {m} {r}");
+            let ci = &v["stage_a"]["ci90"][set][m];
+            assert!(ci[0].as_f64().unwrap() <= ci[1].as_f64().unwrap());
+        }
+    }
+    assert_eq!(v["stage_a"]["spearman"]["held_out"]["trials"], 3);
+    assert_eq!(v["stage_a"]["spearman"]["all"]["trials"], 6);
+    // --strict: exit 1 exactly when a target is missed.
+    let missed = targets.iter().any(|t| t["met"] == serde_json::Value::Bool(false));
+    let strict = npid(&["twin-check", "--trials", "0-5", "--seeds", "2", "--json", "--strict"]);
+    assert_eq!(strict.status.code(), Some(if missed { 1 } else { 0 }));
+    let (a, b): (serde_json::Value, serde_json::Value) =
+        (serde_json::from_slice(&strict.stdout).unwrap(), v.clone());
+    assert_eq!(a["targets"], b["targets"], "the same seeds give the same numbers");
+}
+
+#[test]
+fn twin_check_table_and_bad_trials() {
+    let out = npid(&["twin-check", "--trials", "1,3,4", "--seeds", "1", "--no-full-runs"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(s.contains("held_out") && s.contains("stage_a.spearman.mae_deg"), "{s}");
+    let bad = npid(&["twin-check", "--trials", "24", "--seeds", "1"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("trial 24"));
+}
+
+#[test]
+fn calibrate_that_does_not_converge_writes_nothing() {
+    let out_file = std::env::temp_dir().join(format!("npid-cal-{}.toml", std::process::id()));
+    let _ = std::fs::remove_file(&out_file);
+    let out = npid(&[
+        "calibrate",
+        "--max-evals",
+        "3",
+        "--seeds",
+        "1",
+        "--fit-trials",
+        "0,2",
+        "--free",
+        "coulomb_friction_n_m,viscous_friction_n_m_s_per_rad",
+        "--out",
+        out_file.to_str().unwrap(),
+    ]);
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{s}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(s.contains("NOT converged") && s.contains("not writing"), "{s}");
+    assert!(!out_file.exists());
+    // Held-out trials cannot be fitted on.
+    let odd = npid(&["calibrate", "--fit-trials", "1", "--out", out_file.to_str().unwrap()]);
+    assert_eq!(odd.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&odd.stderr).contains("held out"));
+}
