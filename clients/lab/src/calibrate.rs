@@ -59,6 +59,16 @@ pub struct Args {
     /// Open-loop segment length for the short-horizon term, s.
     #[arg(long, default_value_t = 1.0)]
     segment: f64,
+    /// Multi-start: evaluate this many random points around the start first (log-uniform within
+    /// --screen-width in the coordinates, +-0.15 rad for the gravity angle) and start the simplex
+    /// from the best (0 = from the start point).
+    #[arg(long, default_value_t = 0)]
+    screen: usize,
+    #[arg(long, default_value_t = 0.7)]
+    screen_width: f64,
+    /// Seed of the screening draws.
+    #[arg(long, default_value_t = 1)]
+    screen_seed: u64,
     /// Stage-A trials to fit on (even numbers only: the odd ones are held out); default all 12.
     #[arg(long)]
     fit_trials: Option<String>,
@@ -111,7 +121,30 @@ pub fn run(a: Args) -> Result<bool, Box<dyn Error>> {
     }
     let t0 = obj.terms(&start);
     println!("start: {}", show(&t0));
-    let x0 = fit::coordinates(&start, &free);
+    let mut x0 = fit::coordinates(&start, &free);
+    if a.screen > 0 {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.screen_seed);
+        let centre = x0.clone();
+        let mut best = t0.total;
+        for k in 0..a.screen {
+            let x: Vec<f64> = centre
+                .iter()
+                .zip(&free)
+                .map(|(c, f)| {
+                    let w = if *f == Free::GravityDown { 0.15 } else { a.screen_width };
+                    c + w * (2.0 * rng.random::<f64>() - 1.0)
+                })
+                .collect();
+            let c = obj.terms(&fit::apply(&start, &free, &x)).total;
+            if c < best {
+                best = c;
+                x0 = x;
+                eprintln!("  screen {k}: {c:.4} (best so far)");
+            }
+        }
+        println!("screening: best of {} random points {best:.4} (start {:.4})", a.screen, t0.total);
+    }
     let steps = vec![a.step; x0.len()];
     let mut evals = 0usize;
     let started = std::time::Instant::now();

@@ -29,7 +29,7 @@ pub struct Args {
     /// Controller config (TOML), e.g. config/headline.toml.
     #[arg(long)]
     config: PathBuf,
-    /// Plant parameters (TOML); default: the NED3 Pro wrist fitted to the published logs
+    /// Plant parameters (TOML); default: the NED3 Pro wrist calibrated in closed loop
     /// (config/plant/ned3pro-wrist.toml, built in). The datasheet defaults are
     /// config/plant/xm430-w350.toml.
     #[arg(long)]
@@ -127,7 +127,8 @@ pub fn default_initial_deg(cfg: &Config, plant: &JointParams, seed: u64) -> f64 
     cfg.startup.start_center_deg - 4.0 + plant.drawn_start_offset_deg(seed)
 }
 
-/// The embedded default plant: the NED3 Pro wrist fitted to the published hardware logs.
+/// The embedded default plant: the NED3 Pro wrist calibrated in closed loop against the hardware
+/// (`npid calibrate`; `npid twin-check` shows how well it ranks).
 pub fn fitted_wrist() -> JointParams {
     const TEXT: &str = include_str!("../../../config/plant/ned3pro-wrist.toml");
     JointParams::from_toml_str(TEXT, "config/plant/ned3pro-wrist.toml (built in)")

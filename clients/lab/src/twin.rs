@@ -931,12 +931,13 @@ impl Objective<'_> {
             }
         }
         level /= runs.trials.len() as f64;
-        // Ranking: 1 - rho per metric.
+        // Ranking: 1 - rho per metric; the mean error's ranking counts double (it is what a
+        // tuner on the twin mostly optimises, and its target is the strictest).
         let mut rank = 0.0;
         if let Some((r, _, _)) = ranking(&runs.trials, &self.hw.trials, |_| true) {
-            for i in 0..3 {
+            for (i, w) in [2.0, 1.0, 1.0].into_iter().enumerate() {
                 let rho = r.get(i);
-                rank += if rho.is_finite() { 1.0 - rho } else { 2.0 };
+                rank += w * if rho.is_finite() { 1.0 - rho } else { 2.0 };
             }
         }
         // Log windows: errors, zeta, peak current, stick statistics.

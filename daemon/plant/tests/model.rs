@@ -663,6 +663,8 @@ fn set(p: &mut JointParams, key: &str, v: f64) {
         "integration_step_s" => p.integration_step_s = v,
         "rail_stall_current_a" => p.rail_stall_current_a = v,
         "rail_no_load_speed_rad_s" => p.rail_no_load_speed_rad_s = v,
+        "friction_spread_rel" => p.friction_spread_rel = v,
+        "start_spread_deg" => p.start_spread_deg = v,
         _ => unreachable!("{key}"),
     }
 }
@@ -692,6 +694,59 @@ proptest! {
             let _ = (j.position_ticks(), j.velocity_lsb());
         }
     }
+}
+
+#[test]
+fn seed_draws_the_run_s_friction_when_a_spread_is_set() {
+    let d = JointParams::default();
+    // No spread: every seed has the file's friction (and the old noise stream).
+    for seed in [1, 2, 3] {
+        let j = Joint::new(d.clone(), seed, 0.0);
+        assert_eq!(j.params(), &d);
+    }
+    let p = JointParams { friction_spread_rel: 0.2, ..JointParams::default() };
+    let f: Vec<(f64, f64)> = (1..=40)
+        .map(|seed| {
+            let j = Joint::new(p.clone(), seed, 0.0);
+            (j.params().static_friction_n_m, j.params().coulomb_friction_n_m)
+        })
+        .collect();
+    // One factor per run on both: the static/Coulomb ratio is the file's.
+    for (s, c) in &f {
+        assert!(close(s / c, d.static_friction_n_m / d.coulomb_friction_n_m, 1e-12));
+    }
+    // Log-normal with sd 0.2: the sample sd of ln(factor) over 40 runs is near it.
+    let ln: Vec<f64> = f.iter().map(|(s, _)| (s / d.static_friction_n_m).ln()).collect();
+    let m = ln.iter().sum::<f64>() / ln.len() as f64;
+    let sd = (ln.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (ln.len() - 1) as f64).sqrt();
+    assert!(sd > 0.12 && sd < 0.3 && m.abs() < 0.12, "sd {sd} mean {m}");
+    // Deterministic per seed.
+    assert_eq!(Joint::new(p.clone(), 5, 0.0).params(), Joint::new(p.clone(), 5, 0.0).params());
+}
+
+#[test]
+fn seed_draws_the_start_offset_within_the_spread() {
+    assert_eq!(JointParams::default().drawn_start_offset_deg(9), 0.0);
+    let p = JointParams { start_spread_deg: 3.0, ..JointParams::default() };
+    let o: Vec<f64> = (0..200).map(|s| p.drawn_start_offset_deg(s)).collect();
+    assert!(o.iter().all(|x| x.abs() <= 3.0));
+    assert!(o.iter().any(|x| *x > 2.0) && o.iter().any(|x| *x < -2.0), "uniform over the range");
+    assert_eq!(p.drawn_start_offset_deg(7), p.drawn_start_offset_deg(7));
+    assert_ne!(p.drawn_start_offset_deg(7), p.drawn_start_offset_deg(8));
+}
+
+#[test]
+fn spread_keys_are_range_checked_by_name() {
+    for (text, key) in [
+        ("friction_spread_rel = 1.5\n", "friction_spread_rel"),
+        ("start_spread_deg = -1\n", "start_spread_deg"),
+    ] {
+        let e = JointParams::from_toml_str(text, "w.toml").unwrap_err();
+        assert_eq!(e.key(), Some(key), "{e}");
+        assert!(e.to_string().contains(key));
+    }
+    let e = JointParams::from_toml_str("friction_spread = 0.1\n", "w.toml").unwrap_err();
+    assert_eq!(e.key(), Some("friction_spread"));
 }
 
 /// Prints the model's headline behaviour with the default parameters (no assertions beyond
