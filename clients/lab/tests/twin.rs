@@ -66,7 +66,7 @@ fn twin_check_json_has_the_fixed_shape_and_the_hardware_numbers() {
 
 #[test]
 fn twin_check_table_and_bad_trials() {
-    let out = npid(&["twin-check", "--trials", "1,3,4", "--seeds", "1", "--no-full-runs"]);
+    let out = npid(&["twin-check", "--trials", "1,3,4,5", "--seeds", "1", "--no-full-runs"]);
     assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
     let s = String::from_utf8_lossy(&out.stdout);
     assert!(s.contains("held_out") && s.contains("stage_a.spearman.mae_deg"), "{s}");

@@ -288,9 +288,11 @@ pub enum Free {
     Deadband,
     /// Current-loop lag, log.
     Lag,
+    /// Frictional ageing time constant, log.
+    StaticRise,
 }
 
-pub const ALL_FREE: [Free; 9] = [
+pub const ALL_FREE: [Free; 10] = [
     Free::Inertia,
     Free::Coulomb,
     Free::StaticExcess,
@@ -300,6 +302,7 @@ pub const ALL_FREE: [Free; 9] = [
     Free::GravityDown,
     Free::Deadband,
     Free::Lag,
+    Free::StaticRise,
 ];
 
 /// What the fit frees by default: everything but the current-loop lag (a 1 ms-scale lag is not
@@ -328,6 +331,7 @@ impl Free {
             Free::GravityDown => "gravity_down_angle_rad",
             Free::Deadband => "current_deadband_a",
             Free::Lag => "current_lag_s",
+            Free::StaticRise => "static_friction_rise_s",
         }
     }
 
@@ -344,6 +348,7 @@ impl Free {
             Free::GravityDown => p.gravity_down_angle_rad,
             Free::Deadband => ln(p.current_deadband_a),
             Free::Lag => ln(p.current_lag_s),
+            Free::StaticRise => ln(p.static_friction_rise_s),
         }
     }
 
@@ -366,6 +371,7 @@ impl Free {
             }
             Free::Deadband => p.current_deadband_a = e(1e-7, 0.5),
             Free::Lag => p.current_lag_s = e(1e-5, 0.1),
+            Free::StaticRise => p.static_friction_rise_s = e(1e-4, 10.0),
         }
     }
 }

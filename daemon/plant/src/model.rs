@@ -15,7 +15,11 @@
 //! 2. Torque: `tau = k_t*I + tau_g(q) - b*w - f(w)`, gravity `tau_g = -m*g*l*sin(q - q_down)`,
 //!    friction `f = sign(w)*(tau_c + (tau_s - tau_c)*exp(-(w/v_s)^2))` (Stribeck).
 //! 3. Stick-slip (Karnopp-style, discrete): a joint at rest (`w == 0` exactly) stays at rest while
-//!    `|k_t*I + tau_g| <= tau_s`; otherwise it breaks away in the direction of the applied torque.
+//!    `|k_t*I + tau_g| <= tau_b`; otherwise it breaks away in the direction of the applied torque.
+//!    The breakaway level `tau_b` is `tau_s`, or with frictional ageing (`static_friction_rise_s`
+//!    = T > 0) `tau_c + (tau_s - tau_c)*(1 - exp(-t_rest/T))` after `t_rest` at rest; the
+//!    Stribeck peak of the motion that follows is that `tau_b` (so a short rest gives a small
+//!    slip and a long one a violent breakaway). A joint placed at rest starts fully aged.
 //!    A moving joint is integrated semi-implicitly (viscous and rail damping implicit, Coulomb and
 //!    Stribeck explicit); if the step would carry the speed through zero it stops at zero instead,
 //!    so friction never reverses the motion and there is no chattering around zero speed.
@@ -73,6 +77,10 @@ pub struct Joint {
     q_dot: f64,
     /// Flank the output rests on under gravity (+1 / -1).
     flank: f64,
+    /// Time at rest so far (frictional ageing), s.
+    rest_s: f64,
+    /// Stribeck peak of the current motion: the breakaway level it started with, N*m.
+    tau_peak: f64,
     elapsed_s: f64,
 }
 
@@ -107,6 +115,7 @@ impl Joint {
             params.static_friction_n_m *= k;
         }
         let mut j = Joint {
+            tau_peak: 0.0,
             p: params,
             inertia,
             rng,
@@ -119,8 +128,10 @@ impl Joint {
             q: 0.0,
             q_dot: 0.0,
             flank: -1.0,
+            rest_s: f64::INFINITY,
             elapsed_s: 0.0,
         };
+        j.tau_peak = j.p.static_friction_n_m;
         j.set_position(initial_position_rad);
         Ok(j)
     }
@@ -211,16 +222,25 @@ impl Joint {
         let tau_s = p.static_friction_n_m;
         let w = self.omega;
         let w_new = if w == 0.0 {
-            if tau0.abs() <= tau_s {
+            self.rest_s += h;
+            let tau_b = if p.static_friction_rise_s > 0.0 {
+                let aged = 1.0 - (-self.rest_s / p.static_friction_rise_s).exp();
+                p.coulomb_friction_n_m + (tau_s - p.coulomb_friction_n_m) * aged
+            } else {
+                tau_s
+            };
+            if tau0.abs() <= tau_b {
                 0.0
             } else {
                 let s = tau0.signum();
-                h * (tau0 - s * tau_s) / (j + h * (b + c_rail))
+                self.tau_peak = tau_b;
+                h * (tau0 - s * tau_b) / (j + h * (b + c_rail))
             }
         } else {
             let s = w.signum();
             let x = w / p.stribeck_velocity_rad_s;
-            let f = p.coulomb_friction_n_m + (tau_s - p.coulomb_friction_n_m) * (-x * x).exp();
+            let tau_p = self.tau_peak;
+            let f = p.coulomb_friction_n_m + (tau_p - p.coulomb_friction_n_m) * (-x * x).exp();
             let cand = (j * w + h * (tau0 - s * f)) / (j + h * (b + c_rail));
             if cand * s > 0.0 {
                 cand
@@ -228,6 +248,9 @@ impl Joint {
                 0.0
             }
         };
+        if w_new != 0.0 {
+            self.rest_s = 0.0;
+        }
         self.omega = w_new;
         self.i_actual = if rail > 0.0 {
             p.rail_stall_current_a * (1.0 - w_new / p.rail_no_load_speed_rad_s)
@@ -345,5 +368,8 @@ impl Joint {
         self.q = rad;
         self.omega = 0.0;
         self.q_dot = 0.0;
+        // Placed at rest: fully aged stiction.
+        self.rest_s = f64::INFINITY;
+        self.tau_peak = self.p.static_friction_n_m;
     }
 }

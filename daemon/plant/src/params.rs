@@ -68,6 +68,10 @@ pub struct JointParams {
     pub rail_stall_current_a: f64,
     /// Speed at which back-EMF reaches the supply rail (datasheet no-load speed), rad/s.
     pub rail_no_load_speed_rad_s: f64,
+    /// Frictional ageing: the breakaway (static) friction of a joint at rest rises from Coulomb
+    /// towards `static_friction_n_m` as 1 - exp(-t_rest/this), s; a joint that has just stopped
+    /// breaks away more easily than one left at rest (0 = at once, plain Karnopp stiction).
+    pub static_friction_rise_s: f64,
     /// Run-to-run variation of friction: each run (seed) scales the static and Coulomb friction
     /// by one factor exp(s*z), z standard normal, s this value (0 = every run the same). Real
     /// gear trains differ between runs (temperature, lubricant, where the teeth mesh).
@@ -97,6 +101,7 @@ impl Default for JointParams {
             integration_step_s: 5.0e-4,
             rail_stall_current_a: 2.3,
             rail_no_load_speed_rad_s: 46.0 * RPM,
+            static_friction_rise_s: 0.0,
             friction_spread_rel: 0.0,
             start_spread_deg: 0.0,
         }
@@ -107,7 +112,7 @@ impl Default for JointParams {
 const START_STREAM: u64 = 0x7374_6172_7400_0000;
 
 /// Every key of the TOML form, in declaration order.
-pub const KEYS: [&str; 19] = [
+pub const KEYS: [&str; 20] = [
     "torque_constant_n_m_per_a",
     "reflected_inertia_kg_m2",
     "link_inertia_kg_m2",
@@ -125,6 +130,7 @@ pub const KEYS: [&str; 19] = [
     "integration_step_s",
     "rail_stall_current_a",
     "rail_no_load_speed_rad_s",
+    "static_friction_rise_s",
     "friction_spread_rel",
     "start_spread_deg",
 ];
@@ -250,7 +256,7 @@ impl JointParams {
     }
 
     /// Each key with its value and allowed closed range (and a note for a relative bound).
-    pub fn ranges(&self) -> [(&'static str, f64, f64, f64, Option<&'static str>); 19] {
+    pub fn ranges(&self) -> [(&'static str, f64, f64, f64, Option<&'static str>); 20] {
         let p = self;
         [
             ("torque_constant_n_m_per_a", p.torque_constant_n_m_per_a, 0.01, 20.0, None),
@@ -283,6 +289,7 @@ impl JointParams {
             ("integration_step_s", p.integration_step_s, 1.0e-5, 1.0e-3, None),
             ("rail_stall_current_a", p.rail_stall_current_a, 0.01, 20.0, None),
             ("rail_no_load_speed_rad_s", p.rail_no_load_speed_rad_s, 0.01, 100.0, None),
+            ("static_friction_rise_s", p.static_friction_rise_s, 0.0, 10.0, None),
             ("friction_spread_rel", p.friction_spread_rel, 0.0, 1.0, None),
             ("start_spread_deg", p.start_spread_deg, 0.0, 30.0, None),
         ]

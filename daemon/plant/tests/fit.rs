@@ -152,6 +152,7 @@ fn apply_and_coordinates_round_trip() {
         gravity_torque_n_m: 0.1,
         gravity_down_angle_rad: 2.4,
         link_inertia_kg_m2: 0.0,
+        static_friction_rise_s: 0.2,
         ..JointParams::default()
     };
     let free = fit::ALL_FREE;

@@ -663,6 +663,7 @@ fn set(p: &mut JointParams, key: &str, v: f64) {
         "integration_step_s" => p.integration_step_s = v,
         "rail_stall_current_a" => p.rail_stall_current_a = v,
         "rail_no_load_speed_rad_s" => p.rail_no_load_speed_rad_s = v,
+        "static_friction_rise_s" => p.static_friction_rise_s = v,
         "friction_spread_rel" => p.friction_spread_rel = v,
         "start_spread_deg" => p.start_spread_deg = v,
         _ => unreachable!("{key}"),
@@ -694,6 +695,54 @@ proptest! {
             let _ = (j.position_ticks(), j.velocity_lsb());
         }
     }
+}
+
+#[test]
+fn frictional_ageing_a_fresh_stop_breaks_away_below_static_friction() {
+    // No gravity, no backlash, no dead band: breakaway is at k_t*I = tau_b.
+    let base = JointParams { current_deadband_a: 0.0, ..no_backlash() };
+    let p = JointParams { static_friction_rise_s: 0.5, ..base.clone() };
+    let kt = p.torque_constant_n_m_per_a;
+    let (tc, ts) = (p.coulomb_friction_n_m, p.static_friction_n_m);
+    // Placed at rest = fully aged: a torque between Coulomb and static is held.
+    let mid = 0.5 * (tc + ts) / kt;
+    let mut j = Joint::new(p.clone(), 1, 0.0);
+    j.set_current_command(mid);
+    run(&mut j, 0.5, |j| assert!(j.is_sticking()));
+    // Move it, then stop it with zero current: right after the stop the same torque breaks it
+    // free again (tau_b has not risen yet), ...
+    j.set_current_command(0.2);
+    run(&mut j, 0.2, |_| {});
+    j.set_current_command(0.0);
+    let mut stopped = false;
+    for _ in 0..2000 {
+        j.advance(1e-3);
+        if j.is_sticking() {
+            stopped = true;
+            break;
+        }
+    }
+    assert!(stopped);
+    j.set_current_command(mid);
+    j.advance(0.02);
+    assert!(!j.is_sticking(), "a fresh stop holds only about Coulomb friction");
+    // ... while a joint left at rest for 5 T holds it, and plain stiction (T = 0) always does.
+    let mut k = Joint::new(p, 1, 0.0);
+    k.set_current_command(0.2);
+    run(&mut k, 0.2, |_| {});
+    k.set_current_command(0.0);
+    run(&mut k, 2.5, |_| {});
+    assert!(k.is_sticking());
+    k.set_current_command(mid);
+    run(&mut k, 0.5, |j| assert!(j.is_sticking()));
+    let mut plain = Joint::new(base, 1, 0.0);
+    plain.set_current_command(0.2);
+    run(&mut plain, 0.2, |_| {});
+    plain.set_current_command(0.0);
+    run(&mut plain, 0.5, |_| {});
+    assert!(plain.is_sticking());
+    plain.set_current_command(mid);
+    run(&mut plain, 0.5, |j| assert!(j.is_sticking()));
 }
 
 #[test]

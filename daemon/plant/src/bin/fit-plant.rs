@@ -123,6 +123,7 @@ fn global_search(
             Free::GravityDown => (2.2, 2.7),
             Free::Deadband => (1e-4f64.ln(), 4e-3f64.ln()),
             Free::Lag => (1e-4f64.ln(), 3e-2f64.ln()),
+            Free::StaticRise => (1e-2f64.ln(), 3.0f64.ln()),
         }
     };
     let mut seed: u64 = 0x2545_F491_4F6C_DD1D;
@@ -172,6 +173,7 @@ fn value(p: &JointParams, f: Free) -> f64 {
         Free::GravityDown => p.gravity_down_angle_rad,
         Free::Deadband => p.current_deadband_a,
         Free::Lag => p.current_lag_s,
+        Free::StaticRise => p.static_friction_rise_s,
     }
 }
 
@@ -416,6 +418,7 @@ fn main() -> ExitCode {
         best.rail_no_load_speed_rad_s,
         "DATASHEET (kept): 46 rpm at 12 V.",
     );
+    line(&mut s, "static_friction_rise_s", best.static_friction_rise_s, "Frictional ageing: 0, plain stiction (the open-loop fit does not free it).");
     line(&mut s, "friction_spread_rel", 0.0, "Run-to-run friction spread: 0, an open-loop fit has no runs to vary (npid calibrate sets it for the twin).");
     line(
         &mut s,
