@@ -85,8 +85,8 @@ pub struct Args {
 
 fn show(t: &Terms) -> String {
     format!(
-        "total {:.4} (level {:.4}, rank {:.4}, windows {:.4}, stick {:.4}, open loop {:.4})",
-        t.total, t.level, t.rank, t.windows, t.stick, t.open_loop
+        "total {:.4} (level {:.4}, rank {:.4}, windows {:.4}, stick {:.4}, open loop {:.4}, trips {:.3})",
+        t.total, t.level, t.rank, t.windows, t.stick, t.open_loop, t.trips
     )
 }
 
@@ -212,7 +212,8 @@ fn file_text(
          #\n\
          # Fit data: Stage-A trials {:?} (60 s each) and the two published log windows\n\
          # (headline 45 s, direct baseline 150 s). Held out: odd trials, published 300 s metrics.\n\
-         # Options: --free {} --max-evals {} --ftol {} --step {} --seeds {} --segment {}\n\
+         # Options: --start {} --free {} --max-evals {} --ftol {} --step {} --seeds {} --segment {}\n\
+         #   --screen {} --screen-width {} --screen-seed {}\n\
          # Result: {} after {} evaluations.\n\
          #   start:      {}\n\
          #   calibrated: {}\n\
@@ -220,12 +221,16 @@ fn file_text(
          # ASSUMPTION (not in the data: each hardware trial ran once): friction_spread_rel and\n\
          # start_spread_deg, the run-to-run variation each seed draws.\n",
         fit_trials,
+        a.start.as_ref().map_or("(built-in wrist)".to_string(), |p| p.display().to_string()),
         a.free,
         a.max_evals,
         a.ftol,
         a.step,
         a.seeds,
         a.segment,
+        a.screen,
+        a.screen_width,
+        a.screen_seed,
         if m.converged { "converged" } else { "NOT CONVERGED (--write-unconverged)" },
         m.evals,
         show(t0),

@@ -871,6 +871,8 @@ pub struct Terms {
     pub windows: f64,
     pub stick: f64,
     pub open_loop: f64,
+    /// Share of the closed-loop runs a guard stopped (the hardware runs never tripped).
+    pub trips: f64,
     pub total: f64,
 }
 
@@ -972,8 +974,16 @@ impl Objective<'_> {
         let open_loop = 0.5
             * (ql(&self.hw.headline_log, &self.segments.0)
                 + ql(&self.hw.baseline_log, &self.segments.1));
-        let total = level + rank + 0.5 * windows + 0.25 * stick + 0.1 * open_loop;
-        Terms { level, rank, windows, stick, open_loop, total }
+        let all: Vec<&TwinRun> = runs
+            .trials
+            .iter()
+            .flat_map(|t| t.runs.iter())
+            .chain(runs.headline.iter())
+            .chain(runs.baseline.iter())
+            .collect();
+        let trips = all.iter().filter(|r| r.trip.is_some()).count() as f64 / all.len() as f64;
+        let total = level + rank + 0.5 * windows + 0.25 * stick + 0.1 * open_loop + 10.0 * trips;
+        Terms { level, rank, windows, stick, open_loop, trips, total }
     }
 }
 

@@ -101,3 +101,30 @@ fn calibrate_that_does_not_converge_writes_nothing() {
     assert_eq!(odd.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&odd.stderr).contains("held out"));
 }
+
+/// The built-in plant is the calibrated one: on the headline config it sticks like the joint
+/// (the hardware log's first 45 s: 59 % of the velocity registers at 0 LSB; the open-loop fit
+/// it replaces gave 14 %).
+#[test]
+fn default_plant_sticks_like_the_hardware() {
+    let dir = std::env::temp_dir().join(format!("npid-twin-stick-{}", std::process::id()));
+    let out = Command::new(env!("CARGO_BIN_EXE_npid"))
+        .args(["sim", "--config"])
+        .arg(repo("config/headline.toml"))
+        .args(["--seed", "1", "--duration", "45", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(dir.join("samples.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let c = header.iter().position(|h| *h == "present_velocity_raw").unwrap();
+    let v: Vec<i32> = lines.map(|l| l.split(',').nth(c).unwrap().parse().unwrap()).collect();
+    let rest = v.iter().filter(|x| **x == 0).count() as f64 / v.len() as f64;
+    assert!((rest - 0.5917).abs() < 0.10, "rest fraction {rest}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert!(summary["plant"].as_str().unwrap().contains("ned3pro-wrist.toml (built in)"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -172,8 +172,9 @@ pub struct TrackingSection {
     pub integral_limit: f64,
     #[serde(default)]
     pub disable_anti_windup: bool,
-    /// B.5 conditional integration (the direct baseline's deployed code); default false.
-    #[serde(default)]
+    /// B.5 conditional integration (the direct baseline's deployed code); default false, and
+    /// left out of written configs when false (configs written before the switch stay as they are).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub freeze_integral_on_saturation: bool,
 }
 

@@ -418,7 +418,12 @@ fn main() -> ExitCode {
         best.rail_no_load_speed_rad_s,
         "DATASHEET (kept): 46 rpm at 12 V.",
     );
-    line(&mut s, "static_friction_rise_s", best.static_friction_rise_s, "Frictional ageing: 0, plain stiction (the open-loop fit does not free it).");
+    line(
+        &mut s,
+        "static_friction_rise_s",
+        best.static_friction_rise_s,
+        "Frictional ageing: 0, plain stiction (the open-loop fit does not free it).",
+    );
     line(&mut s, "friction_spread_rel", 0.0, "Run-to-run friction spread: 0, an open-loop fit has no runs to vary (npid calibrate sets it for the twin).");
     line(
         &mut s,
