@@ -1,4 +1,5 @@
-//! A 300 s, 24 Hz headline run in virtual time (goal: under 50 ms), with the ratio to real time.
+//! A 300 s, 24 Hz headline run in virtual time on the built-in (calibrated) wrist, the whole
+//! closed loop (bus codec, controller, plant): goal under 100 ms (issue 9), with the ratio to real time.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use dynamixel::Model;

@@ -77,8 +77,9 @@ pub struct Joint {
     q_dot: f64,
     /// Flank the output rests on under gravity (+1 / -1).
     flank: f64,
-    /// Time at rest so far (frictional ageing), s.
-    rest_s: f64,
+    /// Frictional ageing: exp(-t_rest/T), 1 right after a stop, 0 when fully aged. Kept as a
+    /// product of per-step factors so a step costs a multiply, not an exp.
+    unaged: f64,
     /// Stribeck peak of the current motion: the breakaway level it started with, N*m.
     tau_peak: f64,
     elapsed_s: f64,
@@ -128,7 +129,7 @@ impl Joint {
             q: 0.0,
             q_dot: 0.0,
             flank: -1.0,
-            rest_s: f64::INFINITY,
+            unaged: 0.0,
             elapsed_s: 0.0,
         };
         j.tau_peak = j.p.static_friction_n_m;
@@ -177,9 +178,11 @@ impl Joint {
         let h = dt_s / n;
         let lag_keep =
             if self.p.current_lag_s > 0.0 { (-h / self.p.current_lag_s).exp() } else { 0.0 };
+        let rise = self.p.static_friction_rise_s;
+        let age_keep = if rise > 0.0 { (-h / rise).exp() } else { 0.0 };
         let steps = n as u64;
         for _ in 0..steps {
-            self.step(h, lag_keep);
+            self.step(h, lag_keep, age_keep);
         }
         self.elapsed_s += dt_s;
     }
@@ -192,7 +195,7 @@ impl Joint {
         }
     }
 
-    fn step(&mut self, h: f64, lag_keep: f64) {
+    fn step(&mut self, h: f64, lag_keep: f64, age_keep: f64) {
         let p = &self.p;
         // 1. current loop
         let (tau_m0, c_rail, rail) = if self.enabled {
@@ -222,13 +225,9 @@ impl Joint {
         let tau_s = p.static_friction_n_m;
         let w = self.omega;
         let w_new = if w == 0.0 {
-            self.rest_s += h;
-            let tau_b = if p.static_friction_rise_s > 0.0 {
-                let aged = 1.0 - (-self.rest_s / p.static_friction_rise_s).exp();
-                p.coulomb_friction_n_m + (tau_s - p.coulomb_friction_n_m) * aged
-            } else {
-                tau_s
-            };
+            // With no ageing age_keep is 0, so unaged is 0 and tau_b is tau_s.
+            self.unaged *= age_keep;
+            let tau_b = tau_s - (tau_s - p.coulomb_friction_n_m) * self.unaged;
             if tau0.abs() <= tau_b {
                 0.0
             } else {
@@ -249,7 +248,7 @@ impl Joint {
             }
         };
         if w_new != 0.0 {
-            self.rest_s = 0.0;
+            self.unaged = 1.0;
         }
         self.omega = w_new;
         self.i_actual = if rail > 0.0 {
@@ -369,7 +368,7 @@ impl Joint {
         self.omega = 0.0;
         self.q_dot = 0.0;
         // Placed at rest: fully aged stiction.
-        self.rest_s = f64::INFINITY;
+        self.unaged = 0.0;
         self.tau_peak = self.p.static_friction_n_m;
     }
 }
