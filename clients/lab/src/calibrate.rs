@@ -237,6 +237,14 @@ fn file_text(
         show(t1),
         free.iter().map(|f| f.name()).collect::<Vec<_>>().join(", "),
     );
+    // A staged calibration (the start file is itself a calibration) keeps the earlier stages'
+    // options, so the file says how to reproduce it.
+    if let Some(path) = &a.start {
+        let earlier = std::fs::read_to_string(path).unwrap_or_default();
+        for l in earlier.lines().filter(|l| l.starts_with("# Options:") || l.starts_with("#   --screen") || l.starts_with("# Earlier stage:")) {
+            let _ = writeln!(s, "# Earlier stage: {}", l.trim_start_matches("# Earlier stage: ").trim_start_matches('#').trim());
+        }
+    }
     // Every key with a comment saying where its value comes from.
     let fitted: Vec<&str> = free.iter().map(|f| f.name()).collect();
     for ((key, v, ..), (_, v0, ..)) in p.ranges().iter().zip(start.ranges().iter()) {
