@@ -152,7 +152,7 @@ pub fn run(a: Args) -> Result<bool, Box<dyn Error>> {
         |x| {
             evals += 1;
             let c = obj.terms(&fit::apply(&start, &free, x)).total;
-            if evals % 10 == 0 {
+            if evals.is_multiple_of(10) {
                 eprintln!("  eval {evals}: {c:.4} ({:.0} s)", started.elapsed().as_secs_f64());
             }
             c
@@ -184,7 +184,16 @@ pub fn run(a: Args) -> Result<bool, Box<dyn Error>> {
         println!("not writing {}: no improvement on the start point", a.out.display());
         return Ok(false);
     }
-    let text = file_text(&a, &obj.fit_trials, &start, &best, &free, &t0, &t1, &m);
+    let outcome = Outcome {
+        fit_trials: &obj.fit_trials,
+        start: &start,
+        best: &best,
+        free: &free,
+        t0: &t0,
+        t1: &t1,
+        m: &m,
+    };
+    let text = file_text(&a, &outcome);
     // Re-read what is written: the file must load as a plant.
     JointParams::from_toml_str(&text, &a.out.display().to_string())?;
     std::fs::write(&a.out, text).map_err(|e| format!("{}: {e}", a.out.display()))?;
@@ -192,16 +201,19 @@ pub fn run(a: Args) -> Result<bool, Box<dyn Error>> {
     Ok(true)
 }
 
-fn file_text(
-    a: &Args,
-    fit_trials: &[usize],
-    start: &JointParams,
-    p: &JointParams,
-    free: &[Free],
-    t0: &Terms,
-    t1: &Terms,
-    m: &fit::Minimum,
-) -> String {
+/// What the written file reports.
+struct Outcome<'a> {
+    fit_trials: &'a [usize],
+    start: &'a JointParams,
+    best: &'a JointParams,
+    free: &'a [Free],
+    t0: &'a Terms,
+    t1: &'a Terms,
+    m: &'a fit::Minimum,
+}
+
+fn file_text(a: &Args, o: &Outcome) -> String {
+    let Outcome { fit_trials, start, best: p, free, t0, t1, m } = *o;
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -241,8 +253,16 @@ fn file_text(
     // options, so the file says how to reproduce it.
     if let Some(path) = &a.start {
         let earlier = std::fs::read_to_string(path).unwrap_or_default();
-        for l in earlier.lines().filter(|l| l.starts_with("# Options:") || l.starts_with("#   --screen") || l.starts_with("# Earlier stage:")) {
-            let _ = writeln!(s, "# Earlier stage: {}", l.trim_start_matches("# Earlier stage: ").trim_start_matches('#').trim());
+        for l in earlier.lines().filter(|l| {
+            l.starts_with("# Options:")
+                || l.starts_with("#   --screen")
+                || l.starts_with("# Earlier stage:")
+        }) {
+            let _ = writeln!(
+                s,
+                "# Earlier stage: {}",
+                l.trim_start_matches("# Earlier stage: ").trim_start_matches('#').trim()
+            );
         }
     }
     // Every key with a comment saying where its value comes from.

@@ -696,7 +696,8 @@ pub fn compare(twin: &TwinRuns, hw: &Hardware) -> Check {
     let mut targets = Vec::new();
     let mut sp = serde_json::Map::new();
     let mut ci = serde_json::Map::new();
-    let sets: [(&str, Box<dyn Fn(&TrialRuns) -> bool>); 2] = [
+    type Pick = Box<dyn Fn(&TrialRuns) -> bool>;
+    let sets: [(&str, Pick); 2] = [
         ("held_out", Box::new(|t: &TrialRuns| t.held_out)),
         ("all", Box::new(|_: &TrialRuns| true)),
     ];

@@ -162,8 +162,8 @@ fn print_table(out: &mut impl std::io::Write, c: &Check, p: &Plan) -> std::io::R
     }
     writeln!(
         out,
-        "{:<48}{:>10}{:>9}{:>20}{:>10}  {:<16}{}",
-        "target", "twin", "sd", "seed range", "hardware", "rule", "met"
+        "{:<48}{:>10}{:>9}{:>20}{:>10}  {:<16}met",
+        "target", "twin", "sd", "seed range", "hardware", "rule"
     )?;
     for t in &c.targets {
         let met = match t.met {
