@@ -86,6 +86,8 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     let csv = a.out.join("samples.csv");
     output::write_samples(&csv, &cfg, &r.samples, &r.registers, &r.goal_registers)?;
     let metrics = RunMetrics::compute(&r.samples, &output::metrics_context(&cfg));
+    // This run's draw of the plant's run-to-run spread (the same draw the simulation made).
+    let drawn = Joint::try_new(plant_params.clone(), a.seed, initial_deg.to_radians())?;
     let summary = serde_json::json!({
         "tool": "npid sim",
         "version": env!("CARGO_PKG_VERSION"),
@@ -97,6 +99,10 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
         "rate_hz": cfg.run.rate,
         "duration_s": duration,
         "initial_deg": initial_deg,
+        "run_friction": {
+            "static_friction_n_m": drawn.params().static_friction_n_m,
+            "coulomb_friction_n_m": drawn.params().coulomb_friction_n_m,
+        },
         "trip": r.trip,
         "virtual_time_s": r.samples.len() as f64 / cfg.run.rate,
         "wall_time_s": r.wall.as_secs_f64(),

@@ -126,5 +126,10 @@ fn default_plant_sticks_like_the_hardware() {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert!(summary["plant"].as_str().unwrap().contains("ned3pro-wrist.toml (built in)"));
+    // The seed drew this run's friction and start (the calibrated plant has a spread).
+    let file = summary["plant_params"]["static_friction_n_m"].as_f64().unwrap();
+    let run = summary["run_friction"]["static_friction_n_m"].as_f64().unwrap();
+    assert!(run != file && (run / file).ln().abs() < 0.5, "{run} vs {file}");
+    assert!(summary["initial_deg"].as_f64().unwrap() != 136.0, "start drawn around 136 deg");
     let _ = std::fs::remove_dir_all(&dir);
 }
