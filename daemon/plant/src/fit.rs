@@ -290,9 +290,12 @@ pub enum Free {
     Lag,
     /// Frictional ageing time constant, log.
     StaticRise,
+    /// Transmission backlash, log (the datasheet's 0.25 deg is the servo alone; the joint adds
+    /// its own play).
+    Backlash,
 }
 
-pub const ALL_FREE: [Free; 10] = [
+pub const ALL_FREE: [Free; 11] = [
     Free::Inertia,
     Free::Coulomb,
     Free::StaticExcess,
@@ -303,6 +306,7 @@ pub const ALL_FREE: [Free; 10] = [
     Free::Deadband,
     Free::Lag,
     Free::StaticRise,
+    Free::Backlash,
 ];
 
 /// What the fit frees by default: everything but the current-loop lag (a 1 ms-scale lag is not
@@ -332,6 +336,7 @@ impl Free {
             Free::Deadband => "current_deadband_a",
             Free::Lag => "current_lag_s",
             Free::StaticRise => "static_friction_rise_s",
+            Free::Backlash => "backlash_rad",
         }
     }
 
@@ -349,6 +354,7 @@ impl Free {
             Free::Deadband => ln(p.current_deadband_a),
             Free::Lag => ln(p.current_lag_s),
             Free::StaticRise => ln(p.static_friction_rise_s),
+            Free::Backlash => ln(p.backlash_rad),
         }
     }
 
@@ -372,6 +378,7 @@ impl Free {
             Free::Deadband => p.current_deadband_a = e(1e-7, 0.5),
             Free::Lag => p.current_lag_s = e(1e-5, 0.1),
             Free::StaticRise => p.static_friction_rise_s = e(1e-4, 10.0),
+            Free::Backlash => p.backlash_rad = e(1e-5, 0.1),
         }
     }
 }

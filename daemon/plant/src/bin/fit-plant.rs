@@ -124,6 +124,7 @@ fn global_search(
             Free::Deadband => (1e-4f64.ln(), 4e-3f64.ln()),
             Free::Lag => (1e-4f64.ln(), 3e-2f64.ln()),
             Free::StaticRise => (1e-2f64.ln(), 3.0f64.ln()),
+            Free::Backlash => (1e-4f64.ln(), 3e-2f64.ln()),
         }
     };
     let mut seed: u64 = 0x2545_F491_4F6C_DD1D;
@@ -174,6 +175,7 @@ fn value(p: &JointParams, f: Free) -> f64 {
         Free::Deadband => p.current_deadband_a,
         Free::Lag => p.current_lag_s,
         Free::StaticRise => p.static_friction_rise_s,
+        Free::Backlash => p.backlash_rad,
     }
 }
 
