@@ -29,12 +29,13 @@ pub struct Args {
     /// Controller config (TOML), e.g. config/headline.toml.
     #[arg(long)]
     config: PathBuf,
-    /// Plant parameters (TOML); default: the NED3 Pro wrist fitted to the published logs
+    /// Plant parameters (TOML); default: the NED3 Pro wrist calibrated in closed loop
     /// (config/plant/ned3pro-wrist.toml, built in). The datasheet defaults are
     /// config/plant/xm430-w350.toml.
     #[arg(long)]
     plant: Option<PathBuf>,
-    /// Seed of the plant's measurement noise.
+    /// Seed of the run: the plant's measurement noise and, where the plant file sets a spread,
+    /// this run's friction and start position (what differs between hardware runs).
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Run length (s); default: the config's run.duration.
@@ -47,7 +48,8 @@ pub struct Args {
     #[arg(long, default_value = "XM430-W350")]
     model: String,
     /// Joint angle (deg) where the plant rests before pre-centring; default 4 deg below the
-    /// config's start_center_deg, so the pre-centring does some work.
+    /// config's start_center_deg (so the pre-centring does some work) plus the seed's draw
+    /// within the plant's start_spread_deg. Given, it overrides the draw.
     #[arg(long)]
     initial_deg: Option<f64>,
     /// Dynamixel ID of the virtual device.
@@ -77,12 +79,15 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     if !(duration.is_finite() && duration > 0.0 && duration <= 86_400.0) {
         return Err(format!("--duration {duration}: outside (0, 86400] s").into());
     }
-    let initial_deg = a.initial_deg.unwrap_or(cfg.startup.start_center_deg - 4.0);
+    let initial_deg =
+        a.initial_deg.unwrap_or_else(|| default_initial_deg(&cfg, &plant_params, a.seed));
     let r = simulate(&cfg, plant_params.clone(), model, a.id, a.seed, duration, initial_deg)?;
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let csv = a.out.join("samples.csv");
     output::write_samples(&csv, &cfg, &r.samples, &r.registers, &r.goal_registers)?;
     let metrics = RunMetrics::compute(&r.samples, &output::metrics_context(&cfg));
+    // This run's draw of the plant's run-to-run spread (the same draw the simulation made).
+    let drawn = Joint::try_new(plant_params.clone(), a.seed, initial_deg.to_radians())?;
     let summary = serde_json::json!({
         "tool": "npid sim",
         "version": env!("CARGO_PKG_VERSION"),
@@ -94,6 +99,10 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
         "rate_hz": cfg.run.rate,
         "duration_s": duration,
         "initial_deg": initial_deg,
+        "run_friction": {
+            "static_friction_n_m": drawn.params().static_friction_n_m,
+            "coulomb_friction_n_m": drawn.params().coulomb_friction_n_m,
+        },
         "trip": r.trip,
         "virtual_time_s": r.samples.len() as f64 / cfg.run.rate,
         "wall_time_s": r.wall.as_secs_f64(),
@@ -118,7 +127,14 @@ pub fn run(a: Args) -> Result<(), Box<dyn Error>> {
     Ok(())
 }
 
-/// The embedded default plant: the NED3 Pro wrist fitted to the published hardware logs.
+/// Where run `seed` rests before pre-centring when no start is given: 4 deg below the
+/// pre-centring target plus the plant's drawn run-to-run offset.
+pub fn default_initial_deg(cfg: &Config, plant: &JointParams, seed: u64) -> f64 {
+    cfg.startup.start_center_deg - 4.0 + plant.drawn_start_offset_deg(seed)
+}
+
+/// The embedded default plant: the NED3 Pro wrist calibrated in closed loop against the hardware
+/// (`npid calibrate`; `npid twin-check` shows how well it ranks).
 pub fn fitted_wrist() -> JointParams {
     const TEXT: &str = include_str!("../../../config/plant/ned3pro-wrist.toml");
     JointParams::from_toml_str(TEXT, "config/plant/ned3pro-wrist.toml (built in)")

@@ -15,7 +15,11 @@
 //! 2. Torque: `tau = k_t*I + tau_g(q) - b*w - f(w)`, gravity `tau_g = -m*g*l*sin(q - q_down)`,
 //!    friction `f = sign(w)*(tau_c + (tau_s - tau_c)*exp(-(w/v_s)^2))` (Stribeck).
 //! 3. Stick-slip (Karnopp-style, discrete): a joint at rest (`w == 0` exactly) stays at rest while
-//!    `|k_t*I + tau_g| <= tau_s`; otherwise it breaks away in the direction of the applied torque.
+//!    `|k_t*I + tau_g| <= tau_b`; otherwise it breaks away in the direction of the applied torque.
+//!    The breakaway level `tau_b` is `tau_s`, or with frictional ageing (`static_friction_rise_s`
+//!    = T > 0) `tau_c + (tau_s - tau_c)*(1 - exp(-t_rest/T))` after `t_rest` at rest; the
+//!    Stribeck peak of the motion that follows is that `tau_b` (so a short rest gives a small
+//!    slip and a long one a violent breakaway). A joint placed at rest starts fully aged.
 //!    A moving joint is integrated semi-implicitly (viscous and rail damping implicit, Coulomb and
 //!    Stribeck explicit); if the step would carry the speed through zero it stops at zero instead,
 //!    so friction never reverses the motion and there is no chattering around zero speed.
@@ -29,6 +33,11 @@
 //! no offset) and Present Velocity = round(q_dot/0.229 rpm + noise), Gaussian noise from a
 //! ChaCha8 stream seeded at construction. Everything is deterministic for a given seed and call
 //! sequence. `advance` does not allocate.
+//!
+//! Run-to-run variation: with `friction_spread_rel` > 0 the first draw of the seed's stream
+//! scales static and Coulomb friction by exp(s*z) for the whole run (a hardware run does not
+//! repeat its friction exactly); the start position is drawn by the caller
+//! ([`JointParams::drawn_start_offset_deg`]).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -39,6 +48,13 @@ use crate::params::{JointParams, RangeError};
 pub use dynamixel::units::{
     RAD_PER_TICK, TICKS_PER_REV, VELOCITY_RAD_S_PER_LSB as VELOCITY_LSB_RAD_S,
 };
+
+/// Standard normal sample (Box-Muller, one value per call, deterministic).
+fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = 1.0 - rng.random::<f64>(); // (0, 1]
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
 
 /// The simulated joint. See the module docs for the model.
 #[derive(Debug, Clone)]
@@ -61,6 +77,11 @@ pub struct Joint {
     q_dot: f64,
     /// Flank the output rests on under gravity (+1 / -1).
     flank: f64,
+    /// Frictional ageing: exp(-t_rest/T), 1 right after a stop, 0 when fully aged. Kept as a
+    /// product of per-step factors so a step costs a multiply, not an exp.
+    unaged: f64,
+    /// Stribeck peak of the current motion: the breakaway level it started with, N*m.
+    tau_peak: f64,
     elapsed_s: f64,
 }
 
@@ -85,10 +106,20 @@ impl Joint {
     ) -> Result<Joint, RangeError> {
         params.validate()?;
         let inertia = params.total_inertia_kg_m2();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut params = params;
+        if params.friction_spread_rel > 0.0 {
+            // Drawn before any noise, so the friction of a run depends on the seed alone.
+            let z = gauss(&mut rng);
+            let k = (params.friction_spread_rel * z).exp();
+            params.coulomb_friction_n_m *= k;
+            params.static_friction_n_m *= k;
+        }
         let mut j = Joint {
+            tau_peak: 0.0,
             p: params,
             inertia,
-            rng: ChaCha8Rng::seed_from_u64(seed),
+            rng,
             i_cmd: 0.0,
             enabled: true,
             i_loop: 0.0,
@@ -98,12 +129,15 @@ impl Joint {
             q: 0.0,
             q_dot: 0.0,
             flank: -1.0,
+            unaged: 0.0,
             elapsed_s: 0.0,
         };
+        j.tau_peak = j.p.static_friction_n_m;
         j.set_position(initial_position_rad);
         Ok(j)
     }
 
+    /// This run's parameters: static and Coulomb friction include the seed's spread draw.
     pub fn params(&self) -> &JointParams {
         &self.p
     }
@@ -144,9 +178,11 @@ impl Joint {
         let h = dt_s / n;
         let lag_keep =
             if self.p.current_lag_s > 0.0 { (-h / self.p.current_lag_s).exp() } else { 0.0 };
+        let rise = self.p.static_friction_rise_s;
+        let age_keep = if rise > 0.0 { (-h / rise).exp() } else { 0.0 };
         let steps = n as u64;
         for _ in 0..steps {
-            self.step(h, lag_keep);
+            self.step(h, lag_keep, age_keep);
         }
         self.elapsed_s += dt_s;
     }
@@ -159,7 +195,7 @@ impl Joint {
         }
     }
 
-    fn step(&mut self, h: f64, lag_keep: f64) {
+    fn step(&mut self, h: f64, lag_keep: f64, age_keep: f64) {
         let p = &self.p;
         // 1. current loop
         let (tau_m0, c_rail, rail) = if self.enabled {
@@ -189,16 +225,21 @@ impl Joint {
         let tau_s = p.static_friction_n_m;
         let w = self.omega;
         let w_new = if w == 0.0 {
-            if tau0.abs() <= tau_s {
+            // With no ageing age_keep is 0, so unaged is 0 and tau_b is tau_s.
+            self.unaged *= age_keep;
+            let tau_b = tau_s - (tau_s - p.coulomb_friction_n_m) * self.unaged;
+            if tau0.abs() <= tau_b {
                 0.0
             } else {
                 let s = tau0.signum();
-                h * (tau0 - s * tau_s) / (j + h * (b + c_rail))
+                self.tau_peak = tau_b;
+                h * (tau0 - s * tau_b) / (j + h * (b + c_rail))
             }
         } else {
             let s = w.signum();
             let x = w / p.stribeck_velocity_rad_s;
-            let f = p.coulomb_friction_n_m + (tau_s - p.coulomb_friction_n_m) * (-x * x).exp();
+            let tau_p = self.tau_peak;
+            let f = p.coulomb_friction_n_m + (tau_p - p.coulomb_friction_n_m) * (-x * x).exp();
             let cand = (j * w + h * (tau0 - s * f)) / (j + h * (b + c_rail));
             if cand * s > 0.0 {
                 cand
@@ -206,6 +247,9 @@ impl Joint {
                 0.0
             }
         };
+        if w_new != 0.0 {
+            self.unaged = 1.0;
+        }
         self.omega = w_new;
         self.i_actual = if rail > 0.0 {
             p.rail_stall_current_a * (1.0 - w_new / p.rail_no_load_speed_rad_s)
@@ -240,11 +284,8 @@ impl Joint {
         }
     }
 
-    /// Standard normal sample (Box-Muller, one value per call, deterministic).
     fn gauss(&mut self) -> f64 {
-        let u1: f64 = 1.0 - self.rng.random::<f64>(); // (0, 1]
-        let u2: f64 = self.rng.random::<f64>();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        gauss(&mut self.rng)
     }
 
     /// Present Position: output angle in ticks (4096/rev, multi-turn, q = ticks*2*pi/4096 with
@@ -326,5 +367,8 @@ impl Joint {
         self.q = rad;
         self.omega = 0.0;
         self.q_dot = 0.0;
+        // Placed at rest: fully aged stiction.
+        self.unaged = 0.0;
+        self.tau_peak = self.p.static_friction_n_m;
     }
 }
