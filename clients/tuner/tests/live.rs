@@ -1,7 +1,8 @@
 //! The live backend and the twin-first protocol against the real binaries: npid-tuner attached
 //! to npidd on dxl-sim, with short trials (4 s runs). The "live" joint is a deliberately
-//! different plant from the twin's (the calibrated wrist with 0.6x its inertia and 0.6x its
-//! viscous friction), so live metrics cannot be the twin's by accident.
+//! different plant from the twin's (the wrist's open-loop fit with 0.6x its inertia and 0.6x its
+//! viscous friction; the twin uses the calibrated stick-slip wrist), so live metrics cannot be
+//! the twin's by accident.
 //!
 //! Needs the workspace binaries (npidd, dxl-sim, npid-tuner): `cargo build -j 1 -p npidd -p plant
 //! -p tuner` first. Outcomes only, with generous timeouts; no wall-clock assertions.
@@ -34,7 +35,9 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 
 /// dxl-sim on the variant plant.
 fn sim_on_variant(scratch: &Scratch) -> DxlSim {
-    let plant = std::fs::read_to_string(repo("config/plant/ned3pro-wrist.toml")).unwrap();
+    // The open-loop fit (no stick-slip), not the twin's calibrated plant: a stand-in joint that
+    // tracks smoothly, so these tests check the live pipeline, not the twin's fidelity.
+    let plant = std::fs::read_to_string(repo("config/plant/ned3pro-wrist-openloop.toml")).unwrap();
     let mut out = String::new();
     let mut changed = 0;
     for line in plant.lines() {
