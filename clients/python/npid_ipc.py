@@ -80,7 +80,7 @@ PARAM_KEYS = {
     16: "torque_to_current", 17: "control_output_scale", 18: "command_sign",
     19: "current_bias_raw", 20: "max_current_raw", 21: "max_current_slew",
     22: "predict_horizon_sec", 23: "qd_lpf_alpha", 24: "max_abs_e_dot", 25: "integral_limit",
-    26: "q_abs_guard_deg",
+    26: "q_abs_guard_deg", 27: "kp", 28: "ki", 29: "kd", 30: "kf", 31: "vf",
 }
 PARAM_IDS = {v: k for k, v in PARAM_KEYS.items()}
 

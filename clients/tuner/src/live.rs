@@ -639,6 +639,16 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
+        // The PID baselines' gains have keys too: the matched-baseline study runs live.
+        let pid = Study::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/studies/stage-a-pid.toml"
+        )))
+        .unwrap();
+        let keys = param_keys(&pid).unwrap();
+        for k in [ParamKey::Kp, ParamKey::Ki, ParamKey::Kd] {
+            assert!(keys.contains(&k), "{k:?} missing from {keys:?}");
+        }
         // An integer travels as its exact float.
         assert_eq!(wire_value(&st, 0, 7.0).unwrap(), 7.0);
     }

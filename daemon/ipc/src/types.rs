@@ -200,6 +200,12 @@ wire_enum! {
         MaxAbsEDot = 24,
         IntegralLimit = 25,
         QAbsGuardDeg = 26,
+        /// The PID baselines' gains (`[pid]`; absent = matched to the NPID at zeta0).
+        Kp = 27,
+        Ki = 28,
+        Kd = 29,
+        Kf = 30,
+        Vf = 31,
     }
 }
 
@@ -234,6 +240,11 @@ impl ParamKey {
             MaxAbsEDot => "max_abs_e_dot",
             IntegralLimit => "integral_limit",
             QAbsGuardDeg => "q_abs_guard_deg",
+            Kp => "kp",
+            Ki => "ki",
+            Kd => "kd",
+            Kf => "kf",
+            Vf => "vf",
         }
     }
     /// Inverse of [`Self::key`].

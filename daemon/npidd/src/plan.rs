@@ -58,7 +58,15 @@ pub fn apply_params(
                 format!("{} = {value} is not finite", key.key()),
             ));
         }
-        let Some(section) = section_of(&table, key.key()) else {
+        // The PID gains are optional (absent = matched to the NPID): they go to [pid].
+        let pid_gain =
+            matches!(key, ParamKey::Kp | ParamKey::Ki | ParamKey::Kd | ParamKey::Kf | ParamKey::Vf);
+        if pid_gain && !table.contains_key("pid") {
+            table.insert("pid".into(), toml::Value::Table(Default::default()));
+        }
+        let section =
+            if pid_gain { Some("pid".to_string()) } else { section_of(&table, key.key()) };
+        let Some(section) = section else {
             return Err(Refusal::new(
                 RefusalReason::UnknownKey,
                 format!("{} is not a key of this controller", key.key()),
@@ -206,6 +214,19 @@ mod tests {
         let e =
             apply_params(&headline(), &[(ParamKey::GammaLink, f64::NAN)], "headline").unwrap_err();
         assert_eq!(e.reason, RefusalReason::NotFinite);
+    }
+
+    #[test]
+    fn pid_gains_are_parameters_too() {
+        let pid = Config::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/headline-pid.toml"
+        )))
+        .unwrap();
+        let c = apply_params(&pid, &[(ParamKey::Kp, 0.5), (ParamKey::Kd, 0.01)], "pid").unwrap();
+        let g = c.pid.as_ref().expect("a [pid] section");
+        assert_eq!((g.kp, g.kd), (Some(0.5), Some(0.01)));
+        assert_eq!(g.ki, pid.pid.as_ref().and_then(|p| p.ki), "untouched gains stay as configured");
     }
 
     #[test]
