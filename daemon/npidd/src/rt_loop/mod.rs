@@ -262,6 +262,9 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Runner<T> {
     pub(super) fn with_names(mut self) -> Self {
         self.names =
             self.cfg.joints.iter().map(|j| &*Box::leak(j.name.clone().into_boxed_str())).collect();
+        // The bus is not open yet: what systemd's STATUS= and the state stream say until the
+        // first connect succeeds.
+        self.ports.health.link.store(LinkState::Down as u8, Ordering::Relaxed);
         self
     }
 
