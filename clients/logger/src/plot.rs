@@ -1,9 +1,12 @@
 //! The four-panel overview, drawn with plotters as PNG and SVG:
-//! 1. position q vs reference q_ref (deg); 2. error e (deg) with +-P95 lines; 3. commanded goal
-//! current vs present current (raw) with the clamp rails at +-max_current_raw; 4. zeta and
-//! |psi_hat| with lines at zeta0 and pi/2. Long runs are decimated (min and max per bucket) to
-//! at most [`MAX_POINTS`] points per series. Text uses the bundled DejaVu Sans (ab_glyph), so no
-//! system font is needed.
+//! 1. position q vs reference q_ref (deg);
+//! 2. error e (deg) with +-P95 lines;
+//! 3. commanded goal current vs present current (raw) with the clamp rails at
+//!    +-max_current_raw;
+//! 4. zeta and |psi_hat| with lines at zeta0 and pi/2.
+//!
+//! Long runs are decimated (min and max per bucket) to at most [`MAX_POINTS`] points per series.
+//! Text uses the bundled DejaVu Sans (ab_glyph), so no system font is needed.
 
 use std::path::Path;
 use std::sync::Once;
@@ -106,10 +109,13 @@ fn range(series: &[&[(f64, f64)]], lines: &[f64]) -> (f64, f64) {
 
 type DynErr = Box<dyn std::error::Error>;
 
+/// One series of a panel: legend, colour, (t, y) points.
+type Series<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+
 struct Panel<'a> {
     caption: &'a str,
     y_label: &'a str,
-    series: Vec<(&'a str, RGBColor, Vec<(f64, f64)>)>,
+    series: Vec<Series<'a>>,
     /// Horizontal lines: (legend, colour, y).
     lines: Vec<(String, RGBColor, f64)>,
 }

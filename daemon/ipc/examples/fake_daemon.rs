@@ -63,7 +63,9 @@ fn main() {
     if joints.is_empty() {
         joints.push("wrist".into());
     }
-    if !(rate > 0.0 && rate <= 10_000.0) || !(idle >= 0.0) || !(run_length > 0.0) || runs == 0 {
+    // Written so that NaN fails every check.
+    let valid = (rate > 0.0 && rate <= 10_000.0) && idle >= 0.0 && run_length > 0.0 && runs > 0;
+    if !valid {
         usage()
     }
     let services = Services::new(&prefix).unwrap_or_else(|e| {
