@@ -368,11 +368,21 @@ impl<A: Actuator> Bus<A> {
     fn fast_read(&mut self, entries: &[(u8, u16, u16)], out: &mut Vec<Reply>) {
         let mut parts_data: Vec<(ErrorByte, u8, Vec<u8>)> = Vec::new();
         let mut first: Option<usize> = None;
+        // LEN of the combined packet so far: INST + CRC, plus per part ERR + ID + data and the
+        // running CRC word between parts.
+        let mut len = 3usize;
         for &(id, address, length) in entries {
             let Some(i) = self.index_of(id) else { break };
             let d = &mut self.slots[i].device;
             d.heard();
             if d.status_return_level() < 1 {
+                break;
+            }
+            // A part that would make the packet longer than any LEN a master accepts (and, for
+            // lengths near 64 KiB, wrap the u16 LEN into a corrupt packet) breaks the chain
+            // like a silent device: the reply holds only the parts before it.
+            len += 2 + length as usize + if parts_data.is_empty() { 0 } else { 2 };
+            if len > dynamixel::decoder::DEFAULT_MAX_LEN as usize {
                 break;
             }
             first.get_or_insert(i);

@@ -441,7 +441,11 @@ impl<A: Actuator> Device<A> {
                     }
                 }
                 Range::Watchdog => {
-                    if !(0..=127).contains(&v) {
+                    // Only 0 clears an expiry (e-Manual). A non-zero value while expired would
+                    // make the register show an armed watchdog on a device that still refuses
+                    // its goals; the e-Manual does not say what the firmware does, so the sim
+                    // refuses it and the register keeps reading -1 until 0 is written.
+                    if !(0..=127).contains(&v) || (self.watchdog_expired && v != 0) {
                         return Err(ErrorNumber::DataRangeError);
                     }
                 }
@@ -537,7 +541,12 @@ impl<A: Actuator> Device<A> {
                 self.mem[addr::BAUD_RATE as usize] = baud;
             }
         }
+        // The reset put Bus Watchdog 0 and Registered Instruction 0 in the table: the states
+        // they stand for go with them, and the present values are the plant's, not defaults.
+        self.watchdog_expired = false;
+        self.registered = None;
         self.apply_output();
+        self.refresh_present();
         Ok(())
     }
 
