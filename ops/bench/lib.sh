@@ -62,9 +62,16 @@ run_cyclictest() { # interval_us loops histfile
 # start_daemon RATE_HZ PREFIX DIR: dxl-sim on DIR/ttyDXL (wire-time pacing unless PACE=0) and
 # npidd --run-on-start at RATE_HZ with a private prefix and trip file, as tests/src/lib.rs does.
 # GOAL_WRITE=no_reply writes Goal Current with Sync Write (no status round trip; for 1 kHz).
-# Sets SIM_PID and NPIDD_PID; logs in DIR.
+# JOINT_EXTRA is appended to the [[joint]] table (e.g. controller overrides: soak.sh sets the
+# run's duration there). Sets SIM_PID and NPIDD_PID; logs in DIR. The three steps are also
+# callable one by one (soak.sh starts its clients between the config and npidd).
 start_daemon() {
-    local rate="$1" prefix="$2" dir="$3" pace=()
+    start_sim "$3" && write_daemon_config "$1" "$3" && launch_npidd "$2" "$3"
+}
+
+# start_sim DIR: dxl-sim on DIR/ttyDXL; sets SIM_PID.
+start_sim() {
+    local dir="$1" pace=()
     mkdir -p "$dir"
     [ "${PACE:-1}" = 1 ] && pace=(--pace)
     local chrt=()
@@ -76,6 +83,11 @@ start_daemon() {
     local i
     for i in $(seq 100); do grep -q '^link=' "$dir/sim.out" 2>/dev/null && break; sleep 0.05; done
     grep -q '^link=' "$dir/sim.out" || { echo "dxl-sim did not start: $(cat "$dir/sim.log")" >&2; return 1; }
+}
+
+# write_daemon_config RATE_HZ DIR: DIR/npidd.toml for the link in DIR.
+write_daemon_config() {
+    local rate="$1" dir="$2"
     local cpu_line=""
     [ -n "${CPU:-}" ] && cpu_line="cpu = $CPU"
     cat >"$dir/npidd.toml" <<TOML
@@ -102,7 +114,13 @@ name = "wrist"
 id = 6
 model = "XM430-W350"
 controller = "$PWD/config/headline.toml"
+${JOINT_EXTRA:-}
 TOML
+}
+
+# launch_npidd PREFIX DIR: npidd --run-on-start on DIR/npidd.toml; sets NPIDD_PID.
+launch_npidd() {
+    local prefix="$1" dir="$2"
     "$NPIDD" --config "$dir/npidd.toml" --ipc-prefix "$prefix" --run-on-start >"$dir/npidd.out" 2>"$dir/npidd.log" &
     NPIDD_PID=$!
 }
