@@ -92,10 +92,15 @@ def phase(d, warmup):
             problems.append(f"lost = {lost}")
         if not summary.get("complete"):
             problems.append("logger run not complete")
+        # The run's clock is the schedule: a skipped period (overrun) takes run time but
+        # publishes no sample, so samples + skipped periods make up the requested length.
         expect = rate * secs
-        got = t.get("samples") or 0
+        got = (t.get("samples") or 0) + (t.get("skipped_periods") or 0)
         if expect == expect and got < 0.99 * expect:
-            problems.append(f"run shorter than requested: {got} samples of {expect:.0f}")
+            problems.append(f"run shorter than requested: {got} samples + skipped periods of {expect:.0f}")
+        skipped = t.get("skipped_periods") or 0
+        if skipped:
+            out.append(f"skipped periods (overruns; no sample, not IPC loss): {skipped} = {100.0 * skipped / max(expect, 1):.2f} % of the periods")
     else:
         problems.append("no logger summary")
 
@@ -206,7 +211,7 @@ def phase(d, warmup):
         if row["proc"] not in procs:
             procs.append(row["proc"])
     out.append("")
-    out.append("| process | samples | RSS after warm-up kB | RSS end kB | RSS slope kB/h | HWM end kB | fds start/end/max | threads start/end |")
+    out.append("| process | samples | RSS after warm-up kB | RSS end kB | RSS slope kB/h | HWM end kB | fds start/after warm-up/end/max | threads start/end |")
     out.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for p in procs:
         live = [x for x in rows if x["proc"] == p and x["rss_kb"] not in ("gone", "")]
@@ -223,10 +228,12 @@ def phase(d, warmup):
         # A slope over less than two minutes of samples is noise, not a rate.
         rss_slope = slope(ts, rss) if (ts[-1] - ts[0]) * 3600.0 >= 120 else float("nan")
         fds = [int(x["fds"]) for x in live]
+        # fds after the warm-up: before it the clients are still attaching to npidd.
+        fds_steady = [int(x["fds"]) for x in steady]
         thr = [int(x["threads"]) for x in live]
         out.append(
             f"| {p} | {len(live)} | {rss[0]:.0f} | {rss[-1]:.0f} | {fmt(rss_slope, '+.0f')} | "
-            f"{steady[-1]['hwm_kb']} | {fds[0]}/{fds[-1]}/{max(fds)} | {thr[0]}/{thr[-1]} |"
+            f"{steady[-1]['hwm_kb']} | {fds[0]}/{fds_steady[0]}/{fds[-1]}/{max(fds)} | {thr[0]}/{thr[-1]} |"
         )
     out.append("")
     out.append("verdict: " + ("PASS (0 lost, 0 trips, finished)" if not problems else "FAIL: " + "; ".join(problems)))
