@@ -767,6 +767,13 @@ fn step(
                 }
                 Seen::Frame { id, .. } => {
                     allowed.insert(*id);
+                    // A write of the ID item or a Factory Reset (All: ID 1) is answered from
+                    // the device's new ID, as in the single-frame check.
+                    for (b, a) in before.iter().zip(&after) {
+                        if b.id == *id {
+                            allowed.insert(a.id);
+                        }
+                    }
                 }
                 Seen::Corrupt(
                     DecodeError::BadCrc { id, .. } | DecodeError::BadInstruction { id, .. },
