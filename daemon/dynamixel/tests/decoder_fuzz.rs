@@ -251,7 +251,7 @@ fn fuzz_decoder_one_flipped_bit_never_comes_out() {
         bad[i] ^= 1 << bit;
         // The damaged packet, the line quiet, then an intact one.
         let chunks = vec![(bad.clone(), true), (wire_of(&q), true)];
-        let out = decode(&chunks, &[q.clone()])?;
+        let out = decode(&chunks, std::slice::from_ref(&q))?;
         // Whatever came out besides q must be bytes of the damaged packet that form a valid
         // packet of their own (a header flipped into a body), never p itself or p altered.
         for f in &out.frames {

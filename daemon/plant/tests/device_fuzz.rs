@@ -1105,7 +1105,7 @@ fn mutation() -> impl Strategy<Value = Mutation> {
     ]
 }
 
-fn fix_crc(v: &mut Vec<u8>) {
+fn fix_crc(v: &mut [u8]) {
     if v.len() >= 9 {
         let n = v.len();
         let c = crc16(&v[..n - 2]);
@@ -1164,7 +1164,7 @@ fn ops_emanual() -> impl Strategy<Value = Vec<Op>> {
     let vectors = emanual_vectors();
     assert!(vectors.len() >= 28, "only {} e-Manual vectors", vectors.len());
     let one = (prop::sample::select(vectors), prop::collection::vec(mutation(), 0..4))
-        .prop_map(|((_, bytes), ms)| op_of(ms.iter().fold(bytes, |v, m| mutate(v, m))));
+        .prop_map(|((_, bytes), ms)| op_of(ms.iter().fold(bytes, mutate)));
     let step = prop_oneof![8 => one, 1 => (1u16..200).prop_map(|ms| vec![Op::Advance(ms)])];
     prop::collection::vec(step, 1..16).prop_map(|v| v.into_iter().flatten().collect())
 }
