@@ -27,7 +27,8 @@
 //!   a write is all or nothing and is accepted exactly when an independent model of the
 //!   e-Manual's rules (items whole, RW, EEPROM locked while torque on, ranges and limits, goals
 //!   refused after a Bus Watchdog expiry, torque-on refused while a Shutdown error is latched)
-//!   says so, and the unicast reply's error agrees;
+//!   says so, and the unicast reply's error agrees; an Action is checked as the registered
+//!   write it performs, against the state at Action time (the harness follows Reg Write);
 //! - a Bus Watchdog-expired device keeps its goals and reads Bus Watchdog = -1 (0xFF) for as
 //!   long as it is expired, and only then.
 //!
@@ -557,12 +558,23 @@ fn invariants(after: &[Snap]) -> Result<(), TestCaseError> {
     Ok(())
 }
 
+/// What the harness knows of a device's registered instruction, so that an Action is checked
+/// as the write it performs.
+#[derive(Debug, Clone, PartialEq)]
+enum Registered {
+    Nothing,
+    Write(u16, Vec<u8>),
+    /// Several frames in one step touched it: not followed until the next Action or Reboot.
+    Unknown,
+}
+
 /// Runs one step and checks it. `seen` are the frames the bus was given.
 fn step(
     bus: &mut Bus<Joint>,
     mirror: &mut Mirror,
     items: &[Item],
     ro: &[usize],
+    reg: &mut [Registered],
     op: &Op,
 ) -> Result<(), TestCaseError> {
     let before = snaps(bus);
@@ -656,7 +668,54 @@ fn step(
                 }
             }
         }
-        let t = touches(&before, f);
+        let addressed = touches(&before, f);
+        let mut t = addressed.clone();
+        for k in 0..t.len() {
+            if t[k] == Touch::Other(code::ACTION) {
+                // An Action is the registered write, checked against the state now.
+                let (effective, want_error) = match &reg[k] {
+                    Registered::Write(a0, d) => {
+                        (Touch::Write(*a0, d.clone()), !write_accepted(items, &before[k], *a0, d))
+                    }
+                    Registered::Nothing => (Touch::Untouched, true), // Instruction Error
+                    Registered::Unknown => continue,
+                };
+                if let (Seen::Frame { id, .. }, [(rid, eb, _)]) = (f, &replies[..]) {
+                    if *id != BROADCAST_ID && target(&before, *id) == Some(k) {
+                        prop_assert_eq!(
+                            eb.number().is_some(),
+                            want_error,
+                            "Action reply of ID {}",
+                            rid
+                        );
+                    }
+                }
+                t[k] = effective;
+            }
+        }
+        // What is registered after this frame.
+        if let Seen::Frame { inst, params, .. } = f {
+            let ins = Instruction::decode(*inst, params);
+            for k in 0..t.len() {
+                if addressed[k] == Touch::Untouched {
+                    continue;
+                }
+                match (&ins, *inst) {
+                    (Ok(Instruction::RegWrite(w)), _) => {
+                        if w.address as usize + w.data.len() <= TABLE_LEN {
+                            reg[k] = Registered::Write(w.address, w.data.to_vec());
+                        }
+                    }
+                    (Ok(_), code::ACTION | code::REBOOT) => reg[k] = Registered::Nothing,
+                    (Ok(_), code::FACTORY_RESET)
+                        if before[k].mem[addr::TORQUE_ENABLE as usize] == 0 =>
+                    {
+                        reg[k] = Registered::Nothing
+                    }
+                    _ => {}
+                }
+            }
+        }
         for (k, (b, a)) in before.iter().zip(&after).enumerate() {
             let diff = changed(&b.mem, &a.mem);
             let torque_on = b.mem[addr::TORQUE_ENABLE as usize] == 1;
@@ -674,6 +733,14 @@ fn step(
                 Touch::Write(address, data) => {
                     let ok = write_accepted(items, b, *address, data);
                     let r = *address as usize..*address as usize + data.len();
+                    // An Action also clears Registered Instruction, accepted or not.
+                    let action = addressed[k] == Touch::Other(code::ACTION);
+                    let reg_byte = addr::REGISTERED_INSTRUCTION as usize;
+                    if action {
+                        prop_assert_eq!(a.mem[reg_byte], 0, "Registered Instruction after Action");
+                    }
+                    let diff: Vec<usize> =
+                        diff.iter().copied().filter(|&i| !(action && i == reg_byte)).collect();
                     if ok {
                         prop_assert_eq!(&a.mem[r.clone()], &data[..], "accepted write not stored");
                         let allowed = side_effect_bytes(*address, data.len());
@@ -707,7 +774,10 @@ fn step(
             }
             // Read-only items never change by a write (the derived present values aside).
             if matches!(t[k], Touch::Write(..) | Touch::Writes) {
-                let derived = side_effect_bytes(0, 0);
+                let mut derived = side_effect_bytes(0, 0);
+                if addressed[k] == Touch::Other(code::ACTION) {
+                    derived.insert(addr::REGISTERED_INSTRUCTION as usize);
+                }
                 for &i in ro {
                     if !derived.contains(&i) {
                         prop_assert_eq!(
@@ -748,6 +818,12 @@ fn step(
         }
     } else {
         // Several frames (or none): bounds. Replies only from devices some frame addressed.
+        let registering = seen.iter().any(|s| {
+            matches!(s, Seen::Frame { inst, .. } if [code::REG_WRITE, code::ACTION, code::REBOOT, code::FACTORY_RESET].contains(inst))
+        });
+        if registering {
+            reg.iter_mut().for_each(|r| *r = Registered::Unknown);
+        }
         let mut allowed: BTreeSet<u8> = BTreeSet::new();
         for s in &seen {
             match s {
@@ -811,11 +887,12 @@ fn run_case(ids: &[u8], s: Setup, ops: &[Op]) -> Result<(), TestCaseError> {
     let ro = read_only_bytes(&items);
     let mut bus = make_bus(ids, s);
     let mut mirror = Mirror(Decoder::default());
+    let mut reg = vec![Registered::Nothing; ids.len()];
     for op in ops {
-        step(&mut bus, &mut mirror, &items, &ro, op)?;
+        step(&mut bus, &mut mirror, &items, &ro, &mut reg, op)?;
     }
     // End with a quiet line: whatever was partial is resolved, and checked too.
-    step(&mut bus, &mut mirror, &items, &ro, &Op::Gap)
+    step(&mut bus, &mut mirror, &items, &ro, &mut reg, &Op::Gap)
 }
 
 // ----- packet builders -----
@@ -1218,6 +1295,22 @@ fn harness_sees_accepted_and_refused_writes_and_replies() {
     let mut v = Vec::new();
     encode_instruction(6, code::PING, &[], &mut v);
     run_case(&IDS, Setup::Fresh, &op_of(v)).unwrap();
+    // Reg Write + Action are followed as the write they make: accepted in RAM with torque on,
+    // refused in EEPROM (both checked by the same steps the fuzzers run).
+    for (reg_params, accepted) in [(vec![102u8, 0, 5, 0], true), (vec![11u8, 0, 1], false)] {
+        let mut bus = make_bus(&IDS, Setup::Armed);
+        let mut p = Vec::new();
+        encode_instruction(6, code::REG_WRITE, &reg_params, &mut p);
+        let mut a = Vec::new();
+        encode_instruction(6, code::ACTION, &[], &mut a);
+        let ops = [op_of(p.clone()), op_of(a.clone())].concat();
+        run_case(&IDS, Setup::Armed, &ops).unwrap();
+        let mut out = Vec::new();
+        bus.receive(&p, &mut out);
+        bus.receive(&a, &mut out);
+        let (_, e, _) = decode_reply(&out[1]).unwrap();
+        assert_eq!(e.number().is_none(), accepted, "{reg_params:?}");
+    }
 }
 
 // ----- regressions: the bugs this harness found, as fixed cases -----
