@@ -195,6 +195,9 @@ impl<A: Actuator> Device<A> {
         if bits & self.mem[addr::SHUTDOWN as usize] != 0 {
             self.mem[addr::TORQUE_ENABLE as usize] = 0;
             self.apply_output();
+            // The output went off now: so do the present values (current, PWM), not at the
+            // next unrelated write.
+            self.refresh_present();
         }
     }
 

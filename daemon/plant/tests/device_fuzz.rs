@@ -701,10 +701,10 @@ fn step(
                     continue;
                 }
                 match (&ins, *inst) {
-                    (Ok(Instruction::RegWrite(w)), _) => {
-                        if w.address as usize + w.data.len() <= TABLE_LEN {
-                            reg[k] = Registered::Write(w.address, w.data.to_vec());
-                        }
+                    (Ok(Instruction::RegWrite(w)), _)
+                        if w.address as usize + w.data.len() <= TABLE_LEN =>
+                    {
+                        reg[k] = Registered::Write(w.address, w.data.to_vec());
                     }
                     (Ok(_), code::ACTION | code::REBOOT) => reg[k] = Registered::Nothing,
                     (Ok(_), code::FACTORY_RESET)
@@ -931,8 +931,27 @@ fn address() -> impl Strategy<Value = u16> {
     // The 112 Indirect items would otherwise drown the 50 that carry the rules.
     let (main, indirect): (Vec<u16>, Vec<u16>) =
         items().iter().map(|i| i.address).partition(|&a| a < addr::INDIRECT_ADDRESS_1);
+    // The items the safety rules are about, often enough that every rule is met in a short
+    // run (checked by breaking the device's EEPROM lock for Operating Mode: found in < 5 s).
+    let hot = vec![
+        addr::ID,
+        addr::OPERATING_MODE,
+        addr::HOMING_OFFSET,
+        addr::CURRENT_LIMIT,
+        addr::SHUTDOWN,
+        addr::TORQUE_ENABLE,
+        addr::STATUS_RETURN_LEVEL,
+        addr::HARDWARE_ERROR_STATUS,
+        addr::BUS_WATCHDOG,
+        addr::GOAL_PWM,
+        addr::GOAL_CURRENT,
+        addr::GOAL_VELOCITY,
+        addr::GOAL_POSITION,
+        addr::PRESENT_POSITION,
+    ];
     prop_oneof![
-        6 => prop::sample::select(main),
+        4 => prop::sample::select(hot),
+        4 => prop::sample::select(main),
         1 => prop::sample::select(indirect),
         1 => prop::sample::select(vec![14u16, 21, 61, 66, 99, 150, 660, 661, 662, 663, 0xFFFF]),
         1 => any::<u16>(),
@@ -1084,7 +1103,14 @@ fn structured_packet(ids: Vec<u8>) -> impl Strategy<Value = Vec<u8>> {
     let mut to = ids.clone();
     to.push(BROADCAST_ID);
     let id = prop_oneof![8 => prop::sample::select(to), 1 => any::<u8>()];
-    let inst = prop_oneof![12 => prop::sample::select(INSTRUCTIONS.to_vec()), 1 => Just(STATUS), 1 => any::<u8>()];
+    // Writes carry most rules: weighted up beside the uniform pick of every instruction.
+    let inst = prop_oneof![
+        4 => Just(code::WRITE),
+        2 => prop::sample::select(vec![code::REG_WRITE, code::ACTION, code::SYNC_WRITE, code::BULK_WRITE]),
+        8 => prop::sample::select(INSTRUCTIONS.to_vec()),
+        1 => Just(STATUS),
+        1 => any::<u8>()
+    ];
     (id, inst, 0u8..10, -3i8..=3).prop_flat_map(move |(id, inst, how, delta)| {
         let shaped = params_for(inst, ids.clone());
         let params = prop_oneof![6 => shaped, 1 => nasty_bytes(12)];
@@ -1398,4 +1424,27 @@ fn regression_expired_watchdog_reads_minus_one_until_cleared_with_zero() {
         assert_eq!(decode_reply(&out[0]).unwrap().1.number(), want, "{p:?}");
     }
     assert_eq!(bus.device(6).unwrap().peek(addr::BUS_WATCHDOG, 1).unwrap()[0], 5);
+}
+
+/// Found by `fuzz_structured_packets` (a shutdown error latched while torque was on, then any
+/// write): raising a hardware error turned the output off without refreshing the present
+/// values, so they changed on the next, unrelated write instead of at the error.
+#[test]
+fn regression_hardware_error_refreshes_present_values() {
+    let mut d = Device::new(1, MODEL, quiet_joint(1));
+    d.write(addr::OPERATING_MODE, &[operating_mode::CURRENT]).unwrap();
+    d.write(addr::GOAL_CURRENT, &200i16.to_le_bytes()).unwrap();
+    d.write(addr::TORQUE_ENABLE, &[1]).unwrap();
+    d.advance(0.05); // current flows
+    assert_ne!(d.peek(addr::PRESENT_CURRENT, 2).unwrap(), &[0, 0]);
+    d.raise_hardware_error(hardware_error_overload());
+    let at_error = d.peek(0, addr::END).unwrap().to_vec();
+    d.write(addr::LED, &[1]).unwrap();
+    let after = d.peek(0, addr::END).unwrap().to_vec();
+    let diff = changed(&at_error, &after);
+    assert_eq!(diff, vec![addr::LED as usize], "only the LED byte may change");
+}
+
+fn hardware_error_overload() -> u8 {
+    dynamixel::control_table::hardware_error::OVERLOAD
 }
