@@ -195,6 +195,15 @@ def phase(d, warmup):
                 f"(last/first {fmt(ratio, '.2f')}); slope p99 {fmt(s99, '+.1f')} us/h, p50 {fmt(s50, '+.2f')} us/h; "
                 f"per-minute p99 min {fmt(min(p99))} median {fmt(pct(p99, 50))} max {fmt(max(p99))}"
             )
+            # VM stalls put single minutes 100x above the rest, which dominate the slope and
+            # the first/last ratio; the medians of the first and last tenth are the robust view.
+            k = max(1, len(p99) // 10)
+            head, tail = pct(p99[:k], 50), pct(p99[-k:], 50)
+            out.append(
+                f"robust drift: median per-minute p99 of the first {k} min {fmt(head)} us, last {k} min {fmt(tail)} us "
+                f"(ratio {fmt(tail / head if head > 0 else float('nan'), '.2f')}); minutes with p99 > 1 ms: "
+                f"{sum(1 for x in p99 if x > 1000)} of {len(p99)}"
+            )
             out.append("per-minute p99 (us): " + " ".join(fmt(x, ".0f") for x in p99))
         else:
             out.append("lateness drift: no whole minute in the CSV")
