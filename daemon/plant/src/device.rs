@@ -195,6 +195,9 @@ impl<A: Actuator> Device<A> {
         if bits & self.mem[addr::SHUTDOWN as usize] != 0 {
             self.mem[addr::TORQUE_ENABLE as usize] = 0;
             self.apply_output();
+            // The output went off now: so do the present values (current, PWM), not at the
+            // next unrelated write.
+            self.refresh_present();
         }
     }
 
@@ -441,7 +444,11 @@ impl<A: Actuator> Device<A> {
                     }
                 }
                 Range::Watchdog => {
-                    if !(0..=127).contains(&v) {
+                    // Only 0 clears an expiry (e-Manual). A non-zero value while expired would
+                    // make the register show an armed watchdog on a device that still refuses
+                    // its goals; the e-Manual does not say what the firmware does, so the sim
+                    // refuses it and the register keeps reading -1 until 0 is written.
+                    if !(0..=127).contains(&v) || (self.watchdog_expired && v != 0) {
                         return Err(ErrorNumber::DataRangeError);
                     }
                 }
@@ -537,7 +544,12 @@ impl<A: Actuator> Device<A> {
                 self.mem[addr::BAUD_RATE as usize] = baud;
             }
         }
+        // The reset put Bus Watchdog 0 and Registered Instruction 0 in the table: the states
+        // they stand for go with them, and the present values are the plant's, not defaults.
+        self.watchdog_expired = false;
+        self.registered = None;
         self.apply_output();
+        self.refresh_present();
         Ok(())
     }
 
