@@ -240,7 +240,8 @@ mod tests {
     fn start_from_a_config_sends_its_tunables_and_param_overrides_win() {
         let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/headline.toml");
         let r = start(&["--config", cfg, "--param", "k_delta=0.2"]).unwrap();
-        assert_eq!(r.param_count as usize, ParamKey::ALL.len());
+        // Every ParamKey but the five PID gains is in the NPID headline config.
+        assert_eq!(r.param_count as usize, ParamKey::ALL.len() - 5);
         let kd: Vec<_> = r.params().iter().filter(|p| p.key == ParamKey::KDelta as u16).collect();
         assert_eq!(kd.len(), 1);
         assert_eq!(kd[0].value, 0.2);
@@ -248,8 +249,8 @@ mod tests {
 
     #[test]
     fn start_with_an_unknown_param_is_a_usage_error() {
-        let e = start(&["--param", "kd=1"]).unwrap_err();
+        let e = start(&["--param", "k_dleta=1"]).unwrap_err();
         assert_eq!(e.exit, crate::Exit::Usage);
-        assert!(e.message.contains("`kd`") && e.message.contains("k_delta"), "{}", e.message);
+        assert!(e.message.contains("`k_dleta`") && e.message.contains("k_delta"), "{}", e.message);
     }
 }

@@ -151,8 +151,11 @@ mod tests {
         assert_eq!(get(ParamKey::QdLpfAlpha), Some(0.1383932134));
         assert_eq!(get(ParamKey::QAbsGuardDeg), Some(35.0));
         assert_eq!(get(ParamKey::TorqueToCurrent), Some(210.0));
-        // Every key the headline config has, and each once.
-        assert_eq!(p.len(), ParamKey::ALL.len(), "{p:?}");
+        // Every key the headline config has, and each once: all but the PID baselines' gains,
+        // which an NPID config does not have.
+        let pid_gains = [ParamKey::Kp, ParamKey::Ki, ParamKey::Kd, ParamKey::Kf, ParamKey::Vf];
+        assert_eq!(p.len(), ParamKey::ALL.len() - pid_gains.len(), "{p:?}");
+        assert!(p.iter().all(|(k, _)| !pid_gains.contains(k)));
         assert!(p.len() <= MAX_PARAMS);
     }
 
