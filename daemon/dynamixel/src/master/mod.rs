@@ -286,15 +286,146 @@ pub mod serial {
     use tokio_serial::{SerialPortBuilderExt, SerialStream};
 
     /// Opens `path` at `baud`, 8N1, no flow control, exclusive (TIOCEXCL).
+    ///
+    /// serialport sets the baud rate with the Linux termios2 ioctls (TCGETS2/TCSETS2, any rate
+    /// through BOTHER). qemu-user does not emulate them (ENOSYS, "Function not implemented"),
+    /// so an arm64 build run under qemu-aarch64 could not open any port. Only on ENOSYS, the
+    /// port is configured with the classic termios calls and the standard rate constants
+    /// (B1000000 ...) instead: every Dynamixel rate but 4.5 Mbps has one, and on a real kernel
+    /// both paths give the same divisor for these rates. Real kernels have had termios2 since
+    /// 2.6.20, so there this path never runs.
     pub fn open(path: &str, baud: u32) -> std::io::Result<SerialStream> {
-        let mut port = tokio_serial::new(path, baud)
+        let builder = tokio_serial::new(path, baud)
             .data_bits(tokio_serial::DataBits::Eight)
             .parity(tokio_serial::Parity::None)
             .stop_bits(tokio_serial::StopBits::One)
-            .flow_control(tokio_serial::FlowControl::None)
-            .open_native_async()?;
+            .flow_control(tokio_serial::FlowControl::None);
+        #[cfg(target_os = "linux")]
+        let fallback_builder = builder.clone();
+        let mut port = match builder.open_native_async() {
+            Ok(p) => p,
+            #[cfg(target_os = "linux")]
+            Err(e) if is_enosys(&e) => {
+                tracing_free_warning(path);
+                return termios_fallback::open(path, baud, fallback_builder);
+            }
+            Err(e) => return Err(e.into()),
+        };
         #[cfg(unix)]
         port.set_exclusive(true)?;
         Ok(port)
+    }
+
+    #[cfg(target_os = "linux")]
+    fn is_enosys(e: &tokio_serial::Error) -> bool {
+        // serialport keeps only the errno's text (nix's desc() of ENOSYS), kind Unknown.
+        e.kind == tokio_serial::ErrorKind::Unknown && e.description == "Function not implemented"
+    }
+
+    #[cfg(target_os = "linux")]
+    fn tracing_free_warning(path: &str) {
+        // This crate does not log; one line on stderr says which path configured the port.
+        eprintln!(
+            "dynamixel: {path}: the termios2 ioctl is not available (qemu-user?): using termios with the standard rate constants"
+        );
+    }
+
+    #[cfg(target_os = "linux")]
+    mod termios_fallback {
+        use std::os::fd::{FromRawFd, IntoRawFd, OwnedFd};
+        use tokio_serial::SerialStream;
+
+        fn speed(baud: u32) -> Option<libc::speed_t> {
+            Some(match baud {
+                9_600 => libc::B9600,
+                19_200 => libc::B19200,
+                57_600 => libc::B57600,
+                115_200 => libc::B115200,
+                230_400 => libc::B230400,
+                460_800 => libc::B460800,
+                500_000 => libc::B500000,
+                576_000 => libc::B576000,
+                921_600 => libc::B921600,
+                1_000_000 => libc::B1000000,
+                1_152_000 => libc::B1152000,
+                1_500_000 => libc::B1500000,
+                2_000_000 => libc::B2000000,
+                2_500_000 => libc::B2500000,
+                3_000_000 => libc::B3000000,
+                3_500_000 => libc::B3500000,
+                4_000_000 => libc::B4000000,
+                _ => return None,
+            })
+        }
+
+        fn last() -> std::io::Error {
+            std::io::Error::last_os_error()
+        }
+
+        /// serialport's own port type from a descriptor (it takes the flock and TIOCEXCL). The
+        /// type is the one `open_native` returns; `_witness` only names it and is never called
+        /// (this crate does not depend on serialport directly).
+        fn native<T: FromRawFd>(
+            _witness: impl FnOnce() -> tokio_serial::Result<T>,
+            fd: OwnedFd,
+        ) -> T {
+            // SAFETY: `fd` is an open descriptor we own; ownership passes to the port.
+            unsafe { T::from_raw_fd(fd.into_raw_fd()) }
+        }
+
+        pub fn open(
+            path: &str,
+            baud: u32,
+            builder: tokio_serial::SerialPortBuilder,
+        ) -> std::io::Result<SerialStream> {
+            let Some(rate) = speed(baud) else {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::Unsupported,
+                    format!("{baud} baud needs termios2 (BOTHER), which this system lacks"),
+                ));
+            };
+            let cpath = std::ffi::CString::new(path)
+                .map_err(|_| std::io::Error::from(std::io::ErrorKind::InvalidInput))?;
+            // SAFETY: a NUL-terminated path; the result is checked.
+            let raw = unsafe {
+                libc::open(cpath.as_ptr(), libc::O_RDWR | libc::O_NOCTTY | libc::O_NONBLOCK | libc::O_CLOEXEC)
+            };
+            if raw < 0 {
+                return Err(last());
+            }
+            // SAFETY: `raw` was just opened and is owned here.
+            let fd = unsafe { OwnedFd::from_raw_fd(raw) };
+            use std::os::fd::AsRawFd;
+            let f = fd.as_raw_fd();
+            // SAFETY: termios calls on an open descriptor with a zeroed (valid) struct.
+            unsafe {
+                let mut t: libc::termios = std::mem::zeroed();
+                if libc::tcgetattr(f, &mut t) != 0 {
+                    return Err(last());
+                }
+                libc::cfmakeraw(&mut t);
+                t.c_cflag |= libc::CREAD | libc::CLOCAL;
+                t.c_cflag &= !(libc::CSTOPB | libc::PARENB | libc::CRTSCTS | libc::CSIZE);
+                t.c_cflag |= libc::CS8;
+                t.c_iflag &= !(libc::IXON | libc::IXOFF | libc::IXANY);
+                if libc::cfsetispeed(&mut t, rate) != 0 || libc::cfsetospeed(&mut t, rate) != 0 {
+                    return Err(last());
+                }
+                if libc::tcsetattr(f, libc::TCSANOW, &t) != 0 {
+                    return Err(last());
+                }
+                let mut back: libc::termios = std::mem::zeroed();
+                if libc::tcgetattr(f, &mut back) != 0 {
+                    return Err(last());
+                }
+                if libc::cfgetospeed(&back) != rate || libc::cfgetispeed(&back) != rate {
+                    return Err(std::io::Error::other(format!(
+                        "{path}: the {baud} baud setting did not apply"
+                    )));
+                }
+            }
+            let port = native(|| builder.open_native(), fd);
+            SerialStream::try_from(port).map_err(std::io::Error::from)
+        }
     }
 }
