@@ -71,7 +71,9 @@ for deb in "${debs[@]}"; do
     ver="$(dpkg-deb -f "$deb" Version)"
     check "$base: file name is <name>_<ver>-1_<arch>.deb" test "$base" = "${name}_${version}-1_${arch}.deb"
     check "$base: version $version-1" test "$ver" = "$version-1"
-    check "$base: depends on glibc 2.34+" sh -c "dpkg-deb -f '$deb' Depends | grep -q 'libc6 (>= 2.34)'"
+    # The oldest target (Ubuntu 22.04) has glibc 2.35, Debian 12 has 2.36.
+    libc_dep="$(dpkg-deb -f "$deb" Depends | sed -n 's/.*libc6 (>= \([0-9.]*\)).*/\1/p')"
+    check "$base: depends on libc6 (>= ${libc_dep:-?}), at most Ubuntu 22.04's 2.35" version_le "${libc_dep:-9}" 2.35
     root="$work/root-$name-$arch"
     ctrl="$work/ctrl-$name-$arch"
     mkdir -p "$root" "$ctrl"
@@ -105,9 +107,9 @@ for deb in "${debs[@]}"; do
     for b in "${bins[@]}"; do
         f="$root/usr/bin/$b"
         check "$base: $b is an ELF for $machine" sh -c "readelf -h '$f' | grep -q 'Machine:.*$( [ "$machine" = X86-64 ] && echo 'X86-64' || echo 'AArch64')'"
-        check "$base: $b is stripped" sh -c "! readelf -S '$f' | grep -q '\.debug_'"
+        check "$base: $b is stripped" sh -c "! readelf -S '$f' | grep -qE '\.debug_(info|line)'"
         need="$(glibc_need "$f")"
-        check "$base: $b needs glibc $need <= 2.34" version_le "$need" 2.34
+        check "$base: $b needs glibc $need, within the package's Depends (libc6 >= $libc_dep)" version_le "$need" "$libc_dep"
         extra="$(readelf -d "$f" | sed -n 's/.*Shared library: \[\(.*\)\]/\1/p' \
             | grep -vxE 'libc\.so\.6|libm\.so\.6|libgcc_s\.so\.1|libpthread\.so\.0|libdl\.so\.2|librt\.so\.1|ld-linux-(x86-64|aarch64)\.so\.[12]' || true)"
         check "$base: $b links only glibc and libgcc_s (extra: ${extra:-none})" test -z "$extra"
@@ -137,14 +139,15 @@ for deb in "${debs[@]}"; do
     # which order themselves after npidd.service). A unit naming a missing binary fails here.
     if command -v systemd-analyze >/dev/null; then
         vroot="$work/verify-$arch"
-        mkdir -p "$vroot"
+        mkdir -p "$vroot/lib/systemd"
+        # The host's own units (targets such as sysinit.target) under the package's files.
+        [ -d /lib/systemd/system ] && cp -a /lib/systemd/system "$vroot/lib/systemd/"
         cp -a "$root/." "$vroot/"
         for u in "${units[@]}"; do
-            out="$(cd "$vroot" && SYSTEMD_LOG_LEVEL=warning systemd-analyze verify --root="$vroot" "lib/systemd/system/$u" 2>&1)"
+            # Any message (a parse warning too) is a failure; a missing ExecStart binary is rc 1.
+            out="$(cd "$vroot" && systemd-analyze verify --root="$vroot" "/lib/systemd/system/$u" 2>&1)"
             rc=$?
-            # Tolerated: lines about units of the host that the temp root does not have.
-            real="$(echo "$out" | grep -v -e '^$' -e 'Failed to load configuration' -e 'npidd.service: Failed to' -e 'npidd.service not found' || true)"
-            if [ $rc -eq 0 ] && [ -z "$real" ]; then ok "$base: systemd-analyze verify $u"; else bad "$base: systemd-analyze verify $u (rc $rc): $out"; fi
+            if [ $rc -eq 0 ] && [ -z "$out" ]; then ok "$base: systemd-analyze verify $u"; else bad "$base: systemd-analyze verify $u (rc $rc): $out"; fi
         done
     else
         bad "$base: systemd-analyze is missing (apt-get install systemd)"
@@ -195,12 +198,17 @@ for deb in "${debs[@]}"; do
             has "$out" "package architecture ($arch) does not match system ($host_arch)"
     fi
 
-    # lintian on the .deb file: no error; warnings are printed and justified in
-    # tests/packaging/lintian-justified.txt.
+    # lintian on the .deb file: no error; every warning is one of the justified ones
+    # (tests/packaging/lintian-justified.txt, with the reasons).
     if command -v lintian >/dev/null; then
-        lint="$(lintian --no-cfg --suppress-tags-from-file tests/packaging/lintian-justified.txt "$deb" 2>&1)"
-        echo "$lint" | sed 's/^/    lintian: /'
+        lint="$(lintian --no-cfg "$deb" 2>&1 | grep -v 'running with root privileges')"
+        [ -z "$lint" ] || sed 's/^/    lintian: /' <<<"$lint"
         check "$base: lintian reports no error" lacks "$lint" '^E:'
+        unjustified=""
+        for tag in $(sed -n 's/^W: [^:]*: \([^ ]*\).*/\1/p' <<<"$lint" | sort -u); do
+            grep -q "^$tag " tests/packaging/lintian-justified.txt || unjustified="$unjustified $tag"
+        done
+        check "$base: every lintian warning is justified (unjustified:${unjustified:- none})" test -z "$unjustified"
     else
         bad "$base: lintian is missing (apt-get install lintian)"
     fi

@@ -34,8 +34,9 @@ if [ -z "$qemu" ] || [ ! -e /usr/aarch64-linux-gnu/lib/ld-linux-aarch64.so.1 ]; 
     echo "0 passed, 1 failed"
     exit 1
 fi
-sim_bin="${DXL_SIM:-target/release/dxl-sim}"
-[ -x "$sim_bin" ] || sim_bin=target/debug/dxl-sim
+# dxl-sim is not packaged: ops/test's debug build of it; npidctl: ops/package.sh's release one.
+sim_bin="${DXL_SIM:-target/debug/dxl-sim}"
+[ -x "$sim_bin" ] || sim_bin=target/release/dxl-sim
 ctl_bin=target/release/npidctl
 [ -x "$ctl_bin" ] || ctl_bin=target/debug/npidctl
 for b in "$sim_bin" "$ctl_bin"; do
@@ -55,9 +56,17 @@ dpkg-deb -x "$deb" "$root"
 npidd="$root/usr/bin/npidd"
 run_arm() { "$qemu" -L /usr/aarch64-linux-gnu "$@"; }
 
-# 1. The same IPC layout on both architectures: the contract test, native and under qemu.
+# 1. The same IPC layout on both architectures: the contract test, native and under qemu
+# (release builds: they reuse the dependencies ops/package.sh built).
+cargo test --release --locked -q --no-run -p ipc --test contract >"$work/build-contract.txt" 2>&1 \
+    && CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc \
+       CC_aarch64_unknown_linux_gnu=aarch64-linux-gnu-gcc AR_aarch64_unknown_linux_gnu=aarch64-linux-gnu-ar \
+       BINDGEN_EXTRA_CLANG_ARGS_aarch64_unknown_linux_gnu=--sysroot=/usr/aarch64-linux-gnu \
+       cargo test --release --locked -q --no-run -p ipc --test contract --target aarch64-unknown-linux-gnu >>"$work/build-contract.txt" 2>&1 \
+    || echo "    building the contract tests failed: $(tail -n 5 "$work/build-contract.txt")"
 contract_arm="$(ls -t target/aarch64-unknown-linux-gnu/release/deps/contract-* 2>/dev/null | grep -v '\.d$' | head -n 1)"
 contract_x86="$(ls -t target/release/deps/contract-* 2>/dev/null | grep -v '\.d$' | head -n 1)"
+# (the newest of each: an older build may be left in deps/)
 if [ -n "$contract_arm" ] && [ -n "$contract_x86" ]; then
     if "$contract_x86" -q >"$work/contract-x86.txt" 2>&1 && run_arm "$contract_arm" -q >"$work/contract-arm.txt" 2>&1; then
         ok "ipc contract test (sizes, alignments, offsets) passes on x86_64 and on aarch64 under qemu ($(grep -o '[0-9]* passed' "$work/contract-arm.txt"))"
