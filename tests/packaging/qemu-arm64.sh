@@ -57,6 +57,8 @@ npidd="$root/usr/bin/npidd"
 run_arm() { "$qemu" -L /usr/aarch64-linux-gnu "$@"; }
 
 # 1. The same IPC layout on both architectures: the contract test, native and under qemu
+# (under qemu without the one test that re-executes itself as a child: without binfmt_misc the
+# kernel cannot run the aarch64 child)
 # (release builds: they reuse the dependencies ops/package.sh built).
 cargo test --release --locked -q --no-run -p ipc --test contract >"$work/build-contract.txt" 2>&1 \
     && CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc \
@@ -68,7 +70,7 @@ contract_arm="$(ls -t target/aarch64-unknown-linux-gnu/release/deps/contract-* 2
 contract_x86="$(ls -t target/release/deps/contract-* 2>/dev/null | grep -v '\.d$' | head -n 1)"
 # (the newest of each: an older build may be left in deps/)
 if [ -n "$contract_arm" ] && [ -n "$contract_x86" ]; then
-    if "$contract_x86" -q >"$work/contract-x86.txt" 2>&1 && run_arm "$contract_arm" -q >"$work/contract-arm.txt" 2>&1; then
+    if "$contract_x86" -q >"$work/contract-x86.txt" 2>&1 && run_arm "$contract_arm" -q --skip dead_subscriber_does_not_block_and_is_cleaned_up >"$work/contract-arm.txt" 2>&1; then
         ok "ipc contract test (sizes, alignments, offsets) passes on x86_64 and on aarch64 under qemu ($(grep -o '[0-9]* passed' "$work/contract-arm.txt"))"
     else
         bad "ipc contract test: $(tail -n 5 "$work"/contract-*.txt)"

@@ -358,6 +358,18 @@ pub mod serial {
             })
         }
 
+        /// Whether `fd` is a pseudo-terminal slave (Unix98: majors 136-143).
+        fn is_pty(fd: std::os::fd::RawFd) -> bool {
+            // SAFETY: fstat into a zeroed struct on an open descriptor.
+            let mut st: libc::stat = unsafe { std::mem::zeroed() };
+            if unsafe { libc::fstat(fd, &mut st) } != 0 {
+                return false;
+            }
+            let dev = st.st_rdev as u64;
+            let major = ((dev >> 8) & 0xfff) | ((dev >> 32) & !0xfff);
+            (136..=143).contains(&major)
+        }
+
         fn last() -> std::io::Error {
             std::io::Error::last_os_error()
         }
@@ -419,9 +431,13 @@ pub mod serial {
                     return Err(last());
                 }
                 if libc::cfgetospeed(&back) != rate || libc::cfgetispeed(&back) != rate {
-                    return Err(std::io::Error::other(format!(
-                        "{path}: the {baud} baud setting did not apply"
-                    )));
+                    // A pseudo-terminal has no line rate; qemu-user also drops the high-rate
+                    // constants when it converts termios. Anything else must take the rate.
+                    if !is_pty(f) {
+                        return Err(std::io::Error::other(format!(
+                            "{path}: the {baud} baud setting did not apply"
+                        )));
+                    }
                 }
             }
             let port = native(|| builder.open_native(), fd);
