@@ -10,7 +10,7 @@
 #     ratio of npidd's p99 to cyclictest's p99: the same ratio ops/bench/daemon-jitter.sh
 #     reports on the development machine.
 #
-#   sudo /usr/share/doc/npidd/examples/on-target.sh [--seconds S] [--alternations N] [--out FILE]
+#   sudo bash /usr/share/doc/npidd/examples/on-target.sh [--seconds S] [--alternations N] [--out FILE]
 #
 # Needs: cyclictest (apt install rt-tests), npidctl (package npid-clients).
 set -euo pipefail
@@ -19,19 +19,20 @@ SECONDS_PER=20
 ALTERNATIONS=3
 OUT=""
 PREFIX=npid
+CONF=/etc/npidd/npidd.toml
 while [ $# -gt 0 ]; do
     case "$1" in
         --seconds) SECONDS_PER="$2"; shift 2 ;;
         --alternations) ALTERNATIONS="$2"; shift 2 ;;
         --out) OUT="$2"; shift 2 ;;
         --ipc-prefix) PREFIX="$2"; shift 2 ;;
-        *) echo "usage: $0 [--seconds S] [--alternations N] [--out FILE] [--ipc-prefix NAME]" >&2; exit 2 ;;
+        --config) CONF="$2"; shift 2 ;;
+        *) echo "usage: $0 [--seconds S] [--alternations N] [--out FILE] [--ipc-prefix NAME] [--config FILE]" >&2; exit 2 ;;
     esac
 done
 [ "$(id -u)" = 0 ] || { echo "run as root (cyclictest needs SCHED_FIFO; npidctl runs as the npidd user)" >&2; exit 1; }
 command -v cyclictest >/dev/null || { echo "cyclictest is missing: apt install rt-tests" >&2; exit 1; }
 command -v npidctl >/dev/null || { echo "npidctl is missing: install npid-clients" >&2; exit 1; }
-CONF=/etc/npidd/npidd.toml
 ctl() { if id npidd >/dev/null 2>&1; then runuser -u npidd -- npidctl --ipc-prefix "$PREFIX" "$@"; else npidctl --ipc-prefix "$PREFIX" "$@"; fi; }
 status="$(ctl status --json 2>/dev/null)" || {
     echo "npidd is not reachable under prefix $PREFIX: systemctl start npidd (idle is enough), then run this again" >&2
@@ -45,7 +46,7 @@ report() { if [ -n "$OUT" ]; then tee -a "$OUT"; else cat; fi; }
 prio="$(sed -n 's/^rt_priority *= *\([0-9]*\).*/\1/p' "$CONF" | head -n 1)"; prio="${prio:-80}"
 cpu="$(sed -n 's/^cpu *= *\([0-9]*\).*/\1/p' "$CONF" | head -n 1)"
 ctrl="$(sed -n 's/^controller *= *"\(.*\)".*/\1/p' "$CONF" | head -n 1)"
-case "$ctrl" in /*) ;; *) ctrl="/etc/npidd/$ctrl" ;; esac
+case "$ctrl" in /*) ;; *) ctrl="$(dirname "$CONF")/$ctrl" ;; esac
 rate="$(sed -n 's/^rate_hz *= *\([0-9.]*\).*/\1/p' "$CONF" | head -n 1)"
 [ -n "$rate" ] || rate="$(sed -n 's/^rate *= *\([0-9.]*\).*/\1/p' "$ctrl" 2>/dev/null | head -n 1)"
 rate="${rate:-24}"
