@@ -58,7 +58,15 @@ pub fn apply_params(
                 format!("{} = {value} is not finite", key.key()),
             ));
         }
-        let Some(section) = section_of(&table, key.key()) else {
+        // The PID gains are optional (absent = matched to the NPID): they go to [pid].
+        let pid_gain =
+            matches!(key, ParamKey::Kp | ParamKey::Ki | ParamKey::Kd | ParamKey::Kf | ParamKey::Vf);
+        if pid_gain && !table.contains_key("pid") {
+            table.insert("pid".into(), toml::Value::Table(Default::default()));
+        }
+        let section =
+            if pid_gain { Some("pid".to_string()) } else { section_of(&table, key.key()) };
+        let Some(section) = section else {
             return Err(Refusal::new(
                 RefusalReason::UnknownKey,
                 format!("{} is not a key of this controller", key.key()),
@@ -138,8 +146,7 @@ pub fn apply_reference(cfg: &Config, spec: &ReferenceSpec, file: &str) -> Result
         return Err(Refusal::new(RefusalReason::BadRequest, "a per-run centre is not supported: set startup.start_center_deg in the controller config"));
     }
     // The envelope: the commanded motion must fit inside the position guard.
-    let reach =
-        c.reference.amplitude_deg.abs().max(c.reference.step_delta_deg.unwrap_or(0.0).abs());
+    let reach = c.reference_reach_deg();
     if let Some(guard) = c.guard.q_abs_guard_deg {
         if reach > guard {
             return Err(Refusal::new(RefusalReason::OutOfEnvelope, format!("reference reaches {reach} deg from the centre, beyond q_abs_guard_deg = {guard}")));
@@ -210,6 +217,19 @@ mod tests {
     }
 
     #[test]
+    fn pid_gains_are_parameters_too() {
+        let pid = Config::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/headline-pid.toml"
+        )))
+        .unwrap();
+        let c = apply_params(&pid, &[(ParamKey::Kp, 0.5), (ParamKey::Kd, 0.01)], "pid").unwrap();
+        let g = c.pid.as_ref().expect("a [pid] section");
+        assert_eq!((g.kp, g.kd), (Some(0.5), Some(0.01)));
+        assert_eq!(g.ki, pid.pid.as_ref().and_then(|p| p.ki), "untouched gains stay as configured");
+    }
+
+    #[test]
     fn reference_outside_the_guard_is_refused() {
         let mut spec = ReferenceSpec::default();
         spec.amplitude_deg = 50.0;
@@ -240,6 +260,23 @@ mod tests {
         req.reference.duration_s = -1.0;
         assert_eq!(
             plan_for(&[headline()], &files, &req).unwrap_err().reason,
+            RefusalReason::OutOfEnvelope
+        );
+    }
+
+    #[test]
+    fn only_the_active_shape_counts_for_the_envelope() {
+        // A sine config that keeps a 40 deg step size beside a 35 deg guard (the Stage-A
+        // archive does) runs its 10 deg sine; the same config as a step is refused.
+        let mut c = headline();
+        c.reference.step_delta_deg = Some(40.0);
+        c.guard.q_abs_guard_deg = Some(35.0);
+        let spec = ReferenceSpec::default();
+        assert!(apply_reference(&c, &spec, "headline").is_ok());
+        let mut step = ReferenceSpec::default();
+        step.shape = ReferenceShape::Step as u8;
+        assert_eq!(
+            apply_reference(&c, &step, "headline").unwrap_err().reason,
             RefusalReason::OutOfEnvelope
         );
     }
