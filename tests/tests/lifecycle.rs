@@ -190,12 +190,10 @@ fn an_absent_port_at_start_is_waited_for_then_opened() {
     assert_eq!(sim.safe_registers(6), (0, 0, 0));
 }
 
-/// DECISIONS.md: STATUS= says "waiting for bus ..." until the joints answered. With the port
-/// absent at start npidd says "bus ... up" instead: `Health::link` starts as `LinkState::Up`
-/// (0) and the first failed connect does not set it Down (daemon/npidd/src/main.rs, rt_main).
-/// Reported for daemon/npidd; un-ignore once fixed.
+/// DECISIONS.md: STATUS= says "waiting for bus ..." until the joints answered, also when the
+/// port is absent at start (this test found npidd saying "bus ... up" there: the link state
+/// started as Up; fixed in npidd, 1ce257c).
 #[test]
-#[ignore = "npidd bug: STATUS=bus ... up while the port is absent at start (Health::link starts Up)"]
 fn an_absent_port_at_start_says_waiting_for_bus_in_status() {
     let scratch = Scratch::new("life-absent-status");
     let link = scratch.path("ttyDXL");
