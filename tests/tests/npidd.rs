@@ -54,7 +54,7 @@ fn a_run_reaches_running_streams_in_order_and_tracks_then_sigterm_leaves_it_safe
     daemon.signal(Signal::SIGTERM);
     let status = daemon.wait_timeout(10 * S).expect("npidd did not exit on SIGTERM");
     assert_eq!(status.code(), Some(0), "{status}");
-    assert_eq!(sim.torque_and_goal(6), (0, 0), "SIGTERM must leave torque off and goal 0");
+    assert_eq!(sim.safe_registers(6), (0, 0, 0), "SIGTERM must leave torque off and goal 0");
 }
 
 #[test]
@@ -82,7 +82,7 @@ fn stop_command_leaves_torque_off_and_goal_zero() {
     assert_eq!(r.ok, 1, "{}", r.detail());
     assert_eq!(r.run_state(), Ok(RunState::Stopped));
     assert!(ipc.wait_event(&events, EventKind::RunEnded, 5 * S).is_some());
-    assert_eq!(sim.torque_and_goal(6), (0, 0));
+    assert_eq!(sim.safe_registers(6), (0, 0, 0));
     // Status answers.
     let r = ipc.request(ControlRequest::new(ControlKind::Status, 10));
     assert_eq!((r.ok, r.run_state()), (1, Ok(RunState::Stopped)));
@@ -117,7 +117,7 @@ fn a_guard_trip_makes_it_safe_publishes_the_reason_persists_and_refuses_runs_unt
         "{}",
         trip.detail()
     );
-    assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)), "tripped but not safe");
+    assert!(eventually(5 * S, || sim.safe_registers(6) == (0, 0, 0)), "tripped but not safe");
     // Refused until cleared; the trip is persisted.
     let r = ipc.request(ControlRequest::start_run(3, ReferenceSpec::default()));
     assert_eq!((r.ok, r.refusal()), (0, Ok(RefusalReason::Tripped)));
@@ -335,7 +335,7 @@ fn the_health_slot_trips_on_temperature() {
         trip.detail()
     );
     assert_eq!(trip.value, 35.0);
-    assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)));
+    assert!(eventually(5 * S, || sim.safe_registers(6) == (0, 0, 0)));
 }
 
 fn mode_of(sim: &DxlSim) -> u8 {
@@ -423,7 +423,7 @@ fn stop_disarms_an_armed_joint_and_a_per_run_centre_is_refused() {
     assert_eq!(sim.torque_and_goal(6), (1, 0), "armed: torque on, goal 0");
     let r = ipc.request(ControlRequest::new(ControlKind::Stop, 2));
     assert_eq!((r.ok, r.run_state()), (1, Ok(RunState::Idle)), "{}", r.detail());
-    assert_eq!(sim.torque_and_goal(6), (0, 0));
+    assert_eq!(sim.safe_registers(6), (0, 0, 0));
     let mut spec = ReferenceSpec::default();
     spec.center_deg = 150.0;
     let r = ipc.request(ControlRequest::start_run(3, spec));
@@ -454,6 +454,6 @@ fn sigterm_during_a_pre_centring_stops_it_safely() {
     let took = t0.elapsed();
     assert_eq!(status.code(), Some(0));
     assert!(took < 5 * S, "SIGTERM waited {took:?} for the pre-centring");
-    assert_eq!(sim.torque_and_goal(6), (0, 0));
+    assert_eq!(sim.safe_registers(6), (0, 0, 0));
     let _ = arm.join();
 }

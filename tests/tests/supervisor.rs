@@ -40,7 +40,7 @@ fn a_supervisor_breach_stops_the_run() {
     let sub = ipc.client.state_subscriber("wrist").unwrap();
     let s = ipc.states(&sub, 3, 5 * S);
     assert_eq!(s.last().unwrap().run_state, RunState::Stopped as u8);
-    assert_eq!(sim.torque_and_goal(6), (0, 0));
+    assert_eq!(sim.safe_registers(6), (0, 0, 0));
 }
 
 #[test]
@@ -69,9 +69,9 @@ fn kill_9_of_npidd_watchdog_stops_the_joint_and_the_supervisor_makes_it_safe() {
     let (taken, _) = sup.expect("takeover port=", 15 * S);
     assert!(taken.contains("result=ok"), "{taken}");
     assert!(
-        eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)),
+        eventually(5 * S, || sim.safe_registers(6) == (0, 0, 0)),
         "the actuator was not left safe: {:?}",
-        sim.torque_and_goal(6)
+        sim.safe_registers(6)
     );
 }
 

@@ -75,9 +75,9 @@ fn start_status_refused_set_stop_then_torque_is_off_and_the_run_is_listed() {
     assert_eq!(out.status.code(), Some(0), "stop failed");
     assert!(text(&out.stdout).contains("Stopped"), "{}", text(&out.stdout));
     assert!(
-        eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)),
+        eventually(5 * S, || sim.safe_registers(6) == (0, 0, 0)),
         "stopped but torque {:?}",
-        sim.torque_and_goal(6)
+        sim.safe_registers(6)
     );
 
     // A second stop is refused with its reason.
@@ -138,7 +138,7 @@ fn arm_disarm_and_a_run_from_a_config_file() {
         "{s}"
     );
     assert_eq!(npidctl(&p, &["stop"]).status.code(), Some(0));
-    assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)));
+    assert!(eventually(5 * S, || sim.safe_registers(6) == (0, 0, 0)));
 }
 
 #[test]
@@ -197,7 +197,7 @@ fn a_guard_trip_shows_in_status_and_runs_refuses_starts_and_clears() {
     });
     assert!(tripped, "no trip: {status}");
     assert_eq!(status["trip_reason"], "PositionGuard", "{status}");
-    assert!(eventually(5 * S, || sim.torque_and_goal(6) == (0, 0)), "tripped but not safe");
+    assert!(eventually(5 * S, || sim.safe_registers(6) == (0, 0, 0)), "tripped but not safe");
 
     let out = npidctl(&p, &["start"]);
     assert_eq!(out.status.code(), Some(1));

@@ -55,44 +55,8 @@ pub struct Report {
     pub spearman: Option<f64>,
 }
 
-/// Ranks 1..n of `v` (ascending: 1 = smallest = best J), ties get their average rank.
-pub fn ranks(v: &[f64]) -> Vec<f64> {
-    let mut idx: Vec<usize> = (0..v.len()).collect();
-    idx.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
-    let mut r = vec![0.0; v.len()];
-    let mut i = 0;
-    while i < idx.len() {
-        let mut j = i;
-        while j + 1 < idx.len() && v[idx[j + 1]] == v[idx[i]] {
-            j += 1;
-        }
-        let avg = (i + j) as f64 / 2.0 + 1.0;
-        for &k in &idx[i..=j] {
-            r[k] = avg;
-        }
-        i = j + 1;
-    }
-    r
-}
-
-/// Spearman's rho: the Pearson correlation of the ranks (ties averaged, as scipy's
-/// `spearmanr`). None for fewer than two pairs or when one side has a single rank.
-pub fn spearman(x: &[f64], y: &[f64]) -> Option<f64> {
-    assert_eq!(x.len(), y.len(), "spearman of unequal lengths");
-    if x.len() < 2 {
-        return None;
-    }
-    let (rx, ry) = (ranks(x), ranks(y));
-    let n = rx.len() as f64;
-    let (mx, my) = (rx.iter().sum::<f64>() / n, ry.iter().sum::<f64>() / n);
-    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
-    for (a, b) in rx.iter().zip(&ry) {
-        sxy += (a - mx) * (b - my);
-        sxx += (a - mx) * (a - mx);
-        syy += (b - my) * (b - my);
-    }
-    (sxx > 0.0 && syy > 0.0).then(|| sxy / (sxx * syy).sqrt())
-}
+// One implementation of the rank statistics for the twin check and the tuner.
+pub use npid::metrics::{ranks, spearman};
 
 impl Report {
     fn build(twin_study: String, live_study: String, k: usize, mut pairs: Vec<Pair>) -> Report {

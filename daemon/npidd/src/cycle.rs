@@ -186,18 +186,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
                 j.alert = alerts.get(i);
             }
         }
-        // The error itself is not formatted here (that allocates): the caller counts cycles.
-        let ok = result.is_ok();
-        if let Err(e) = &result {
-            self.last_error = Some(describe(e));
-        }
-        CycleReport {
-            bus_ok: ok,
-            bus_time: started.elapsed(),
-            used_fast_read: used_fast,
-            consecutive_errors: self.consecutive_errors + (!ok) as u32,
-            bus_errors_total: self.bus_errors_total + (!ok) as u64,
-        }
+        self.report(result.as_ref().err(), started, used_fast)
     }
 
     /// The idle watch: one Sync Read of the [`WATCH_BLOCK`] of every joint (Torque Enable,
@@ -219,14 +208,20 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Cycle<T> {
                 j.alert = alerts.get(i);
             }
         }
-        let ok = result.is_ok();
-        if let Err(e) = &result {
+        self.report(result.as_ref().err(), started, false)
+    }
+
+    /// The report of a read transaction (the error is kept without formatting, which
+    /// allocates; the caller counts cycles).
+    fn report(&mut self, error: Option<&BusError>, started: Instant, fast: bool) -> CycleReport {
+        let ok = error.is_none();
+        if let Some(e) = error {
             self.last_error = Some(describe(e));
         }
         CycleReport {
             bus_ok: ok,
             bus_time: started.elapsed(),
-            used_fast_read: false,
+            used_fast_read: fast,
             consecutive_errors: self.consecutive_errors + (!ok) as u32,
             bus_errors_total: self.bus_errors_total + (!ok) as u64,
         }
